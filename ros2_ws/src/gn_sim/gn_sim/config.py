@@ -1,0 +1,47 @@
+"""Configuration of the simulator core and node (filled from ROS parameters by the node)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+MODES = ("lockstep", "realtime")
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """What :class:`gn_sim.simulator.Simulator` and the ``sim_node`` need."""
+
+    robot: str = "half_cheetah"
+    """``half_cheetah`` or ``ant`` (Gymnasium v5 dynamics, reward and termination)."""
+    seed: int = 0
+    """Seed of the reset noise, as ``env.reset(seed=seed)`` then plain resets."""
+    episode_steps: int = 1000
+    """Control steps per episode before truncation (Gymnasium's TimeLimit)."""
+    terrain: str = "flat"
+    """Terrain at start: ``flat`` or ``blocks``."""
+    terrain_seed: int = 0
+    """Seed of the block dampings when the terrain is ``blocks``."""
+    mode: str = "lockstep"
+    """Node only. ``lockstep``: step when the action for the current state arrives;
+    ``realtime``: step on a wall-clock timer holding the latest action."""
+    real_time_factor: float = 1.0
+    """Node only, ``realtime``: sim seconds per wall-clock second."""
+    action_timeout: float = 1.0
+    """Node only, ``lockstep``: re-publish the waiting state every this many wall seconds."""
+
+    def __post_init__(self) -> None:
+        from gn_sim.robots import ROBOTS  # local: keeps config importable on its own
+        from gn_sim.terrain import TERRAINS
+
+        if self.robot not in ROBOTS:
+            raise ValueError(f"unknown robot {self.robot!r}; valid robots: {', '.join(ROBOTS)}")
+        if self.terrain not in TERRAINS:
+            raise ValueError(f"unknown terrain {self.terrain!r}; valid terrains: {', '.join(TERRAINS)}")
+        if self.mode not in MODES:
+            raise ValueError(f"unknown mode {self.mode!r}; valid modes: {', '.join(MODES)}")
+        if self.episode_steps < 1:
+            raise ValueError("episode_steps must be >= 1")
+        if not self.real_time_factor > 0:
+            raise ValueError("real_time_factor must be > 0")
+        if not self.action_timeout > 0:
+            raise ValueError("action_timeout must be > 0")
