@@ -17,7 +17,7 @@ setup(
     zip_safe=True,
     maintainer="gn-adapt developers",
     maintainer_email="gn-adapt@example.com",
-    description="MuJoCo simulator node (half-cheetah, ant) with fault injection: crippled joints, perturbations, terrain.",
+    description="MuJoCo simulator node (half-cheetah, ant) with fault injection.",
     license="Apache-2.0",
     extras_require={"test": ["pytest"]},
     entry_points={"console_scripts": ["sim_node = gn_sim.node:main"]},

@@ -6,6 +6,7 @@ Everything here is plain Python + MuJoCo; no ROS.
 from __future__ import annotations
 
 import os
+import sys
 from dataclasses import dataclass
 
 import mujoco
@@ -85,11 +86,24 @@ def robot_from_mjcf(xml: str) -> str:
 
 
 def load_model(xml: str) -> mujoco.MjModel:
-    """Compile MJCF text. Raises ValueError with MuJoCo's message on bad XML."""
+    """Compile MJCF text. Raises ValueError with MuJoCo's message on bad XML.
+
+    MuJoCo 4 deprecates ``settotalmass``, which Gymnasium's half_cheetah.xml uses; that one
+    warning is silenced (it would also write MUJOCO_LOG.TXT into the working directory).
+    """
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(_filtered_warning)
     try:
         return mujoco.MjModel.from_xml_string(xml)
     except Exception as error:  # mujoco raises ValueError/Exception types that vary by version
         raise ValueError(f"cannot compile MJCF: {error}") from error
+    finally:
+        mujoco.set_mju_user_warning(previous)
+
+
+def _filtered_warning(message: str) -> None:
+    if "settotalmass" not in message:
+        print(f"MuJoCo warning: {message}", file=sys.stderr)
 
 
 _MOVING_JOINTS = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
@@ -184,7 +198,9 @@ def robot_topology(model: mujoco.MjModel, robot: str | None = None) -> RobotTopo
             ancestor = int(model.body_parentid[ancestor])
         parents.append(node_index[ancestor])
         children.append(node_index[child])
-    root_joints = tuple(range(model.body_jntadr[root_body], model.body_jntadr[root_body] + model.body_jntnum[root_body]))
+    root_joints = tuple(
+        range(model.body_jntadr[root_body], model.body_jntadr[root_body] + model.body_jntnum[root_body])
+    )
     return RobotTopology(
         robot=robot or robot_from_model_names(model),
         body_names=tuple(body_name(b) for b in nodes),
@@ -241,7 +257,9 @@ def body_states(model: mujoco.MjModel, data: mujoco.MjData, topology: RobotTopol
     }
 
 
-def set_robot_state(model: mujoco.MjModel, data: mujoco.MjData, topology: RobotTopology, state: dict[str, np.ndarray]) -> None:
+def set_robot_state(
+    model: mujoco.MjModel, data: mujoco.MjData, topology: RobotTopology, state: dict[str, np.ndarray]
+) -> None:
     """Inverse of :func:`body_states` for the robot's joints (what a planner needs).
 
     Writes the root joints from the root node's pose and twist and the actuated joints from the

@@ -70,6 +70,8 @@ class StepResult:
     reward: float
     terminated: bool
     truncated: bool
+    joint_torques: np.ndarray
+    """[J] actuator torque (N m, or N for slides) on each actuated joint in the last physics step."""
 
     @property
     def state(self) -> np.ndarray:
@@ -221,6 +223,7 @@ class Simulator:
             reward=reward,
             terminated=terminated,
             truncated=truncated,
+            joint_torques=self.data.qfrc_actuator[list(self.topology.joint_dof_addresses)].copy(),
         )
 
     def physics_state(self) -> tuple[np.ndarray, np.ndarray]:
@@ -272,7 +275,9 @@ class Simulator:
         if not np.all(np.isfinite(wrench)):
             raise FaultError("wrench contains NaN or infinite values")
         if not math.isfinite(duration) or duration == 0.0:
-            raise FaultError(f"duration must be a finite non-zero number of seconds (negative: until cleared), got {duration}")
+            raise FaultError(
+                f"duration must be a finite non-zero number of seconds (negative: until cleared), got {duration}"
+            )
         substeps = -1 if duration < 0 else max(1, round(duration / float(self.model.opt.timestep)))
         self._perturbations[body] = (wrench, substeps)
         self._write_perturbations()

@@ -9,10 +9,15 @@ ant (0.9 kg) and the half-cheetah (14 kg) sink alike.
 
 from __future__ import annotations
 
+import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+
+from gn_sim.robots import _filtered_warning, load_model
 
 TERRAINS = ("flat", "blocks")
 GRAVITY = 9.81
@@ -55,10 +60,11 @@ def world_mjcf(base_xml: str, terrain: str, seed: int, blocks: BlocksConfig | No
     blocks = blocks or BlocksConfig()
     # Round trip once so that compiler-time mass scaling (settotalmass) is baked into explicit
     # inertials and does not rescale the robot when the blocks' masses are added.
-    baked = mujoco.MjSpec.from_string(base_xml)
-    baked.compile()
-    spec = mujoco.MjSpec.from_string(baked.to_xml())
-    robot_mass = float(np.sum(spec.compile().body_mass))
+    robot_mass = float(np.sum(load_model(base_xml).body_mass))
+    with _quiet_mujoco():
+        baked = mujoco.MjSpec.from_string(base_xml)
+        baked.compile()
+        spec = mujoco.MjSpec.from_string(baked.to_xml())
     for geom in spec.worldbody.geoms:
         if geom.type == mujoco.mjtGeom.mjGEOM_PLANE:
             geom.pos = [geom.pos[0], geom.pos[1], blocks.floor_height]
@@ -96,3 +102,15 @@ def block_dampings(model: mujoco.MjModel) -> np.ndarray:
     """Damping (N s/m) of every block slide joint in a compiled world; empty on ``flat``."""
     joints = [j for j in range(model.njnt) if model.joint(j).name.startswith("block_")]
     return model.dof_damping[[model.jnt_dofadr[j] for j in joints]].copy()
+
+
+@contextmanager
+def _quiet_mujoco() -> Iterator[None]:
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(_filtered_warning)
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=".*settotalmass.*")
+            yield
+    finally:
+        mujoco.set_mju_user_warning(previous)

@@ -1,0 +1,214 @@
+"""Configuration of the forward models, their training and the model node (plain dataclasses).
+
+Everything is a frozen dataclass of primitives so that a configuration can be stored inside a
+serialised model (:mod:`gn_model.serialisation`) and rebuilt from a plain dict with
+:func:`config_from_dict`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+ARCHITECTURES = ("gn", "mlp")
+OPTIMIZERS = ("sgd", "adam")
+LOSSES = ("paper_l2", "normalised_mse")
+LR_SCHEDULES = ("constant", "cosine")
+
+
+@dataclass(frozen=True)
+class FeatureConfig:
+    """How the state and action become network inputs and how targets are scaled."""
+
+    normalise: bool = True
+    """Standardise inputs (state features, action) and targets (state delta) per dimension with
+    mean/std fitted on the training data. False: the raw SI values go in and out (paper)."""
+    relative_positions: bool = False
+    """Replace every node's world x and y by its offset from the root's x and y (the root's own
+    x, y become 0): the dynamics on flat ground do not depend on where the robot is."""
+    node_ids: bool = False
+    """GN only: append a one-hot node index [N] to every node's features, so that the shared
+    node and edge functions can still tell the links apart (their masses differ)."""
+    joint_ids: bool = False
+    """GN only: append a one-hot joint index [J] to both directed edges of every joint."""
+    global_size: int = 10
+    """Size of the input global vector, all zeros (paper: 10)."""
+
+    def __post_init__(self) -> None:
+        if self.global_size < 1:
+            raise ValueError("global_size must be >= 1")
+
+
+@dataclass(frozen=True)
+class GNConfig:
+    """Sizes of the graph network: two GN blocks (Algorithm 1) with a graph skip, then heads."""
+
+    hidden: tuple[int, ...] = (512, 512)
+    """Hidden layer sizes of each of the six MLPs f_e, f_n, f_g (ReLU between layers)."""
+    edge_latent: int = 64
+    """Output size of f_e (edge features of the block's output graph)."""
+    node_latent: int = 64
+    """Output size of f_n."""
+    global_latent: int = 64
+    """Output size of f_g."""
+    layer_norm: bool = False
+    """LayerNorm on the output of every f_e, f_n, f_g (helps Adam training of deeper GNs)."""
+
+    def __post_init__(self) -> None:
+        if any(size < 1 for size in self.hidden) or min(self.edge_latent, self.node_latent, self.global_latent) < 1:
+            raise ValueError("GN layer sizes must be >= 1")
+
+
+@dataclass(frozen=True)
+class MLPConfig:
+    """The MLP baseline of Nagabandi et al. 2017: concat(state, action) -> state delta."""
+
+    hidden: tuple[int, ...] = (512, 512)
+    """Hidden layer sizes (ReLU)."""
+
+    def __post_init__(self) -> None:
+        if not self.hidden or any(size < 1 for size in self.hidden):
+            raise ValueError("MLP hidden sizes must be >= 1")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Everything that defines a forward model's function (not its weights)."""
+
+    architecture: str = "gn"
+    """``gn`` (graph network) or ``mlp``."""
+    preset: str = "gn_best"
+    """Name of the preset this configuration came from (informational)."""
+    features: FeatureConfig = field(default_factory=FeatureConfig)
+    """Input features and normalisation."""
+    gn: GNConfig = field(default_factory=GNConfig)
+    """Graph network sizes (used when architecture is ``gn``)."""
+    mlp: MLPConfig = field(default_factory=MLPConfig)
+    """MLP sizes (used when architecture is ``mlp``)."""
+    renormalise_quaternions: bool = True
+    """After adding the predicted delta, scale every node quaternion back to unit norm."""
+
+    def __post_init__(self) -> None:
+        if self.architecture not in ARCHITECTURES:
+            raise ValueError(f"unknown architecture {self.architecture!r}; valid: {', '.join(ARCHITECTURES)}")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """How a :class:`gn_model.training.Trainer` fits a model."""
+
+    epochs: int = 30
+    """Passes over the training windows."""
+    batch_size: int = 256
+    """Windows (of ``rollout_steps`` transitions) per gradient step."""
+    learning_rate: float = 1e-3
+    """Step size of the optimiser (peak value with the cosine schedule)."""
+    optimizer: str = "adam"
+    """``sgd`` (plain, paper) or ``adam``."""
+    momentum: float = 0.0
+    """SGD momentum (0: plain SGD)."""
+    weight_decay: float = 0.0
+    """L2 weight decay (AdamW-style for Adam)."""
+    loss: str = "normalised_mse"
+    """``paper_l2``: 1/2 ||delta - f||^2 in raw state units, summed over dimensions, mean over the
+    batch (section 3.2); ``normalised_mse``: mean over dimensions of the squared error in units
+    of the per-dimension target std."""
+    input_noise: float = 0.0
+    """Std of the zero-mean Gaussian noise added to the training input state, in units of each
+    dimension's data std (targets unchanged); 0: none."""
+    rollout_steps: int = 1
+    """Multi-step loss: roll the model open-loop over this many consecutive transitions of one
+    episode and average the per-step losses (1: the plain one-step loss)."""
+    validation_fraction: float = 0.2
+    """Fraction of episodes held out for validation (whole episodes, chosen by seeded hash)."""
+    seed: int = 0
+    """Seed of the episode split, the shuffling and the noise."""
+    grad_clip_norm: float = 0.0
+    """Clip the gradient's global norm to this value; 0: no clipping."""
+    lr_schedule: str = "constant"
+    """``constant`` or ``cosine`` (decays to 5% of the peak over the run)."""
+    keep_best: bool = False
+    """Return the weights of the epoch with the lowest validation loss instead of the last."""
+
+    def __post_init__(self) -> None:
+        if self.epochs < 0 or self.batch_size < 1 or self.rollout_steps < 1:
+            raise ValueError("epochs must be >= 0, batch_size and rollout_steps >= 1")
+        if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
+            raise ValueError("learning_rate must be > 0")
+        if self.optimizer not in OPTIMIZERS:
+            raise ValueError(f"unknown optimizer {self.optimizer!r}; valid: {', '.join(OPTIMIZERS)}")
+        if self.loss not in LOSSES:
+            raise ValueError(f"unknown loss {self.loss!r}; valid: {', '.join(LOSSES)}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"unknown lr_schedule {self.lr_schedule!r}; valid: {', '.join(LR_SCHEDULES)}")
+        if not 0.0 <= self.validation_fraction < 1.0:
+            raise ValueError("validation_fraction must be in [0, 1)")
+        if self.input_noise < 0 or self.grad_clip_norm < 0 or self.weight_decay < 0 or self.momentum < 0:
+            raise ValueError("input_noise, grad_clip_norm, weight_decay and momentum must be >= 0")
+
+
+@dataclass(frozen=True)
+class ModelNodeConfig:
+    """The ``gn_model`` node's ROS parameters (``config/model.yaml``), checked."""
+
+    architecture: str = "gn"
+    """``gn`` or ``mlp``; the preset is the architecture's default (gn: ``gn_best``, mlp: ``mlp``)."""
+    device: str = "cpu"
+    """Torch device for training, e.g. ``cpu`` or ``cuda:0``."""
+    data_dir: str = "data/gn_model"
+    """Directory of the transition buffer and the checkpoint; survives restarts."""
+    train_every: int = 2000
+    """New transitions between two retrainings."""
+    epochs_per_update: int = 20
+    """Epochs of every (re)training."""
+    batch_size: int = 256
+    """Training batch size."""
+    learning_rate: float = 1e-3
+    """Training learning rate."""
+    init_weights: str = ""
+    """Checkpoint file to fine-tune from ('' : start from the data_dir checkpoint, else from scratch)."""
+    seed: int = 0
+    """Seed of the weight initialisation, the episode split and the shuffling."""
+
+    def __post_init__(self) -> None:
+        if self.architecture not in ARCHITECTURES:
+            raise ValueError(f"unknown architecture {self.architecture!r}; valid: {', '.join(ARCHITECTURES)}")
+        if self.train_every < 1 or self.epochs_per_update < 1 or self.batch_size < 1:
+            raise ValueError("train_every, epochs_per_update and batch_size must be >= 1")
+        if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
+            raise ValueError("learning_rate must be > 0")
+        if not self.data_dir:
+            raise ValueError("data_dir must not be empty")
+
+
+def config_to_dict(config: Any) -> dict[str, Any]:
+    """A (nested) config dataclass as a dict of primitives (tuples become lists)."""
+
+    def convert(value: Any) -> Any:
+        if dataclasses.is_dataclass(value):
+            return {f.name: convert(getattr(value, f.name)) for f in dataclasses.fields(value)}
+        if isinstance(value, tuple | list):
+            return [convert(item) for item in value]
+        return value
+
+    return convert(config)
+
+
+def config_from_dict(cls: type, values: dict[str, Any]) -> Any:
+    """Inverse of :func:`config_to_dict` for ``cls``; unknown keys raise ValueError."""
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = set(values) - set(fields)
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} fields: {', '.join(sorted(unknown))}")
+    kwargs: dict[str, Any] = {}
+    hints = {"features": FeatureConfig, "gn": GNConfig, "mlp": MLPConfig}
+    for name, value in values.items():
+        if name in hints and isinstance(value, dict):
+            kwargs[name] = config_from_dict(hints[name], value)
+        elif isinstance(value, list):
+            kwargs[name] = tuple(value)
+        else:
+            kwargs[name] = value
+    return cls(**kwargs)

@@ -1,0 +1,221 @@
+"""``sim_node``: the MuJoCo simulator as a ROS 2 node (thin wiring around :mod:`gn_sim.simulator`).
+
+Publishes gn_sim/state, joint_states, clock, gn_sim/robot_description, gn_sim/faults,
+diagnostics; takes gn_mpc/action; serves the fault services of the contract.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from gn_interfaces.msg import Action, FaultStatus, RobotState
+from gn_interfaces.srv import ApplyPerturbation, CrippleJoint, SetTerrain
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from gn_sim.config import MODES, SimConfig
+from gn_sim.messages import faults_to_msg, state_to_msg, time_msg
+from gn_sim.robots import ROBOTS
+from gn_sim.ros_tools import (
+    ACTION_QOS,
+    CLOCK_QOS,
+    DIAGNOSTICS_QOS,
+    LATCHED_QOS,
+    STATE_QOS,
+    declare_config,
+    diagnostics,
+    spin_node,
+)
+from gn_sim.simulator import FaultError, Simulator, StepResult
+from gn_sim.terrain import TERRAINS
+
+WARN_PERIOD_S = 5.0
+
+
+class SimNode(Node):
+    def __init__(self) -> None:
+        super().__init__("gn_sim")
+        self.config = declare_config(
+            self,
+            SimConfig,
+            ranges={
+                "seed": (0, 2**31 - 1),
+                "episode_steps": (1, 10**9),
+                "terrain_seed": (0, 2**31 - 1),
+                "real_time_factor": (1e-3, 1e3),
+                "action_timeout": (1e-3, 3600.0),
+            },
+            choices={"robot": ROBOTS, "terrain": TERRAINS, "mode": MODES},
+        )
+        self.sim = Simulator(self.config)
+        topology = self.sim.topology
+        self.get_logger().info(
+            f"{self.config.robot}: {topology.num_nodes} bodies, {topology.num_joints} joints, mode {self.config.mode}, "
+            f"dt {self.sim.dt:.3f} s, terrain {self.config.terrain}"
+        )
+        self.state_pub = self.create_publisher(RobotState, "gn_sim/state", STATE_QOS)
+        self.description_pub = self.create_publisher(String, "gn_sim/robot_description", LATCHED_QOS)
+        self.faults_pub = self.create_publisher(FaultStatus, "gn_sim/faults", LATCHED_QOS)
+        self.joint_pub = self.create_publisher(JointState, "joint_states", qos_profile_sensor_data)
+        self.clock_pub = self.create_publisher(Clock, "clock", CLOCK_QOS)
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, "diagnostics", DIAGNOSTICS_QOS)
+        self.create_subscription(Action, "gn_mpc/action", self.on_action, ACTION_QOS)
+        self.create_service(CrippleJoint, "gn_sim/cripple_joint", self.on_cripple_joint)
+        self.create_service(ApplyPerturbation, "gn_sim/apply_perturbation", self.on_apply_perturbation)
+        self.create_service(SetTerrain, "gn_sim/set_terrain", self.on_set_terrain)
+        self.create_service(Trigger, "gn_sim/clear_faults", self.on_clear_faults)
+        self.create_service(Trigger, "gn_sim/reset", self.on_reset)
+
+        self.held_action = np.zeros(topology.action_dim)
+        self.last_publish_wall = 0.0
+        self.last_warning_wall = -math.inf
+        self.window_wall, self.window_sim = time.monotonic(), self.sim.sim_time
+        self.real_time_factor = 0.0
+        self.publish_world()
+        self.publish_state(self.sim.last)
+        if self.config.mode == "lockstep":
+            self.create_timer(min(self.config.action_timeout, 0.1), self.on_lockstep_timer)
+        else:
+            self.create_timer(self.sim.dt / self.config.real_time_factor, self.on_realtime_timer)
+        self.create_timer(1.0, self.on_diagnostics_timer)
+
+    # --- publishing --------------------------------------------------------------------
+    def publish_world(self) -> None:
+        self.description_pub.publish(String(data=self.sim.mjcf))
+        self.publish_faults()
+
+    def publish_faults(self) -> None:
+        self.faults_pub.publish(faults_to_msg(self.sim.faults, self.sim.sim_time))
+
+    def publish_state(self, result: StepResult) -> None:
+        topology = self.sim.topology
+        self.state_pub.publish(state_to_msg(result, self.config.robot, topology.body_names, topology.joint_names))
+        joints = JointState()
+        joints.header.stamp = time_msg(result.sim_time)
+        joints.name = list(topology.joint_names)
+        joints.position = result.bodies["joint_positions"].tolist()
+        joints.velocity = result.bodies["joint_velocities"].tolist()
+        joints.effort = result.joint_torques.tolist()
+        self.joint_pub.publish(joints)
+        self.clock_pub.publish(Clock(clock=time_msg(result.sim_time)))
+        self.last_publish_wall = time.monotonic()
+
+    # --- stepping ------------------------------------------------------------------------
+    def advance(self, action: np.ndarray) -> None:
+        had_perturbations = bool(self.sim.faults.perturbations)
+        result = self.sim.step(action)
+        self.publish_state(result)
+        if had_perturbations:
+            self.publish_faults()  # remaining time changed, or a perturbation ended
+        if result.terminated or result.truncated:
+            self.publish_state(self.sim.reset())
+
+    def on_action(self, msg: Action) -> None:
+        try:
+            action = np.asarray(msg.action, dtype=float)
+            if action.shape != (self.sim.topology.action_dim,) or not np.all(np.isfinite(action)):
+                raise ValueError(
+                    f"action of length {action.size} (need {self.sim.topology.action_dim}) or with NaN/inf"
+                )
+        except (TypeError, ValueError) as error:
+            self.warn_throttled(f"dropped malformed action for episode {msg.episode} step {msg.step}: {error}")
+            return
+        self.held_action = action
+        if self.config.mode != "lockstep":
+            return
+        current = self.sim.last
+        if msg.episode != current.episode or msg.step != current.step:
+            return  # an answer to an older state (or a repeat): ignore
+        self.advance(action)
+
+    def on_lockstep_timer(self) -> None:
+        if time.monotonic() - self.last_publish_wall >= self.config.action_timeout:
+            self.publish_state(self.sim.last)  # a late subscriber gets the waiting state
+
+    def on_realtime_timer(self) -> None:
+        self.advance(self.held_action)
+
+    def on_diagnostics_timer(self) -> None:
+        now_wall, now_sim = time.monotonic(), self.sim.sim_time
+        elapsed = now_wall - self.window_wall
+        if elapsed > 0:
+            self.real_time_factor = (now_sim - self.window_sim) / elapsed
+        self.window_wall, self.window_sim = now_wall, now_sim
+        values = {
+            "real_time_factor": self.real_time_factor,
+            "step": self.sim.last.step,
+            "episode": self.sim.last.episode,
+            "mode": self.config.mode,
+            "terrain": self.sim.faults.terrain,
+        }
+        self.diagnostics_pub.publish(diagnostics(self, values))
+
+    def warn_throttled(self, text: str) -> None:
+        now = time.monotonic()
+        if now - self.last_warning_wall >= WARN_PERIOD_S:
+            self.last_warning_wall = now
+            self.get_logger().warning(text)
+
+    # --- services ------------------------------------------------------------------------
+    def _fault_call(self, response, action, description: str):  # noqa: ANN001 (service response types vary)
+        try:
+            action()
+        except FaultError as error:
+            response.success, response.message = False, str(error)
+            self.get_logger().warning(f"rejected {description}: {error}")
+            return response
+        except Exception as error:  # a bad request must never kill the node
+            response.success, response.message = False, f"{type(error).__name__}: {error}"
+            self.get_logger().error(f"failed {description}: {response.message}")
+            return response
+        response.success, response.message = True, description
+        self.get_logger().info(description)
+        self.publish_faults()
+        return response
+
+    def on_cripple_joint(self, request: CrippleJoint.Request, response: CrippleJoint.Response) -> CrippleJoint.Response:
+        return self._fault_call(
+            response,
+            lambda: self.sim.cripple_joint(request.joint, request.strength),
+            f"joint {request.joint} strength set to {request.strength:g}",
+        )
+
+    def on_apply_perturbation(
+        self, request: ApplyPerturbation.Request, response: ApplyPerturbation.Response
+    ) -> ApplyPerturbation.Response:
+        force = np.array([request.wrench.force.x, request.wrench.force.y, request.wrench.force.z])
+        torque = np.array([request.wrench.torque.x, request.wrench.torque.y, request.wrench.torque.z])
+        how_long = "until cleared" if request.duration < 0 else f"for {request.duration:g} s"
+        return self._fault_call(
+            response,
+            lambda: self.sim.apply_perturbation(request.body, force, torque, request.duration),
+            f"wrench force {force.tolist()} N torque {torque.tolist()} N m on {request.body} {how_long}",
+        )
+
+    def on_set_terrain(self, request: SetTerrain.Request, response: SetTerrain.Response) -> SetTerrain.Response:
+        def rebuild() -> None:
+            result = self.sim.set_terrain(request.terrain, request.seed)
+            self.description_pub.publish(String(data=self.sim.mjcf))
+            self.publish_state(result)
+
+        return self._fault_call(response, rebuild, f"terrain {request.terrain} (seed {request.seed}); episode reset")
+
+    def on_clear_faults(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        return self._fault_call(response, self.sim.clear_faults, "faults cleared (terrain kept)")
+
+    def on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        def reset() -> None:
+            self.publish_state(self.sim.reset())
+
+        return self._fault_call(response, reset, "episode reset (faults kept)")
+
+
+def main(args: list[str] | None = None) -> None:
+    spin_node(SimNode, args)

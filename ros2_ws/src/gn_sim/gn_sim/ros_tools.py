@@ -1,0 +1,158 @@
+"""Small ROS helpers shared by the three nodes (this module needs rclpy; it is not core).
+
+- :func:`declare_config`: declare one read-only ROS parameter per field of a frozen config
+  dataclass, with the field's docstring as description and optional ranges/choices, then build
+  the config from the values (the dataclass validates itself).
+- :func:`diagnostics`: one DiagnosticArray about a node.
+- QoS profiles of the contract.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import inspect
+import sys
+import textwrap
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+ConfigT = TypeVar("ConfigT")
+
+STATE_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+ACTION_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+LATCHED_QOS = QoSProfile(
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    history=HistoryPolicy.KEEP_LAST,
+)
+CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
+DIAGNOSTICS_QOS = QoSProfile(depth=10)
+
+
+def field_docs(config_type: type) -> dict[str, str]:
+    """Docstrings written under each field of a dataclass (``x: int = 1`` then ``\"\"\"doc\"\"\"``)."""
+    docs: dict[str, str] = {}
+    for klass in reversed(config_type.__mro__):
+        if not dataclasses.is_dataclass(klass):
+            continue
+        tree = ast.parse(textwrap.dedent(inspect.getsource(klass)))
+        body = tree.body[0].body  # type: ignore[attr-defined]
+        for statement, following in zip(body, body[1:]):
+            if (
+                isinstance(statement, ast.AnnAssign)
+                and isinstance(statement.target, ast.Name)
+                and isinstance(following, ast.Expr)
+                and isinstance(following.value, ast.Constant)
+                and isinstance(following.value.value, str)
+            ):
+                docs[statement.target.id] = " ".join(following.value.value.split())
+    return docs
+
+
+def declare_config(
+    node: Node,
+    config_type: type[ConfigT],
+    ranges: dict[str, tuple[float, float]] | None = None,
+    choices: dict[str, tuple[str, ...]] | None = None,
+    skip: tuple[str, ...] = (),
+    **overrides: Any,
+) -> ConfigT:
+    """Declare a read-only parameter per config field and return the config built from them.
+
+    ``ranges`` bound numeric fields (shown by ``ros2 param describe``); ``choices`` list valid
+    strings (checked here with a message naming them). ``overrides`` fix fields that are not
+    parameters. Raises ValueError with a readable message on invalid values.
+    """
+    ranges = ranges or {}
+    choices = choices or {}
+    docs = field_docs(config_type)
+    values: dict[str, Any] = dict(overrides)
+    for field in dataclasses.fields(config_type):  # type: ignore[arg-type]
+        if field.name in skip or field.name in overrides:
+            continue
+        default = field.default
+        if default is dataclasses.MISSING:
+            default = field.default_factory()  # type: ignore[misc]
+        if isinstance(default, tuple):
+            default = list(default)
+        descriptor = ParameterDescriptor(description=docs.get(field.name, ""), read_only=True)
+        if field.name in ranges:
+            low, high = ranges[field.name]
+            if isinstance(default, bool) or not isinstance(default, (int, float)):
+                raise TypeError(f"range given for non-numeric field {field.name}")
+            if isinstance(default, int):
+                descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=0)]
+            else:
+                descriptor.floating_point_range = [
+                    FloatingPointRange(from_value=float(low), to_value=float(high), step=0.0)
+                ]
+        if field.name in choices:
+            descriptor.additional_constraints = "one of: " + ", ".join(choices[field.name])
+        value = node.declare_parameter(field.name, default, descriptor).value
+        if field.name in choices and value not in choices[field.name]:
+            raise ValueError(
+                f"parameter {field.name}={value!r} is not valid; choose one of: {', '.join(choices[field.name])}"
+            )
+        if isinstance(field.default, tuple) and isinstance(value, list):
+            value = tuple(value)
+        values[field.name] = value
+    return config_type(**values)
+
+
+def diagnostics(node: Node, values: dict[str, Any], message: str = "ok", level: int = 0) -> DiagnosticArray:
+    """A DiagnosticArray with one status named after the node, its values as strings."""
+    status = DiagnosticStatus(
+        level=bytes([level]),
+        name=node.get_fully_qualified_name(),
+        message=message,
+        hardware_id=node.get_name(),
+        values=[KeyValue(key=key, value=_format(value)) for key, value in values.items()],
+    )
+    array = DiagnosticArray()
+    array.header.stamp = node.get_clock().now().to_msg()
+    array.status = [status]
+    return array
+
+
+def _format(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return str(value)
+
+
+def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None) -> None:
+    """Init rclpy, build the node, spin until Ctrl-C/SIGTERM, then ``node.close()`` if it has one.
+
+    A configuration error (ValueError while building the node) is reported in one line and
+    exits with status 2 instead of a traceback.
+    """
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = node_factory()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as error:
+        if node is not None:
+            raise
+        print(f"[ERROR] invalid configuration: {error}", file=sys.stderr)
+        sys.exit(2)
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
