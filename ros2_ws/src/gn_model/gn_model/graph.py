@@ -1,0 +1,190 @@
+"""The robot as a graph (section 3.1): links are nodes, each actuated joint two directed edges.
+
+Naming follows jraph's ``GraphsTuple``: ``nodes, edges, globals_, senders, receivers``. Graphs
+of one robot all share the same structure, so a batch is dense: nodes ``[B, N, Fn]``, edges
+``[B, E, Fe]``, globals ``[B, Fg]`` and one ``senders``/``receivers`` LongTensor ``[E]`` for
+the whole batch.
+
+Edges (``docs/DESIGN.md``): edge ``j < J`` is joint j from its parent node to its child node
+(direction +1), edge ``J + j`` the same joint from child to parent (direction -1).
+
+Paper features: node ``n_i [13]`` = the state's node block (position, quaternion w x y z, linear
+and angular velocity, world frame); edge ``e [4]`` = (action, joint angle, joint velocity,
+direction); globals ``g = 0 [10]``. The output side maps per-node deltas ``[B, N, 13]`` and
+per-joint deltas ``[B, J, 2]`` back to a state delta ``[B, S]`` in the :mod:`gn_sim.layout`
+order.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import torch
+
+from gn_sim.layout import JOINT_FEATURES, NODE_FEATURES
+from gn_sim.robots import RobotTopology
+
+EDGE_FEATURES = 4
+"""Paper edge features: action, joint angle, joint velocity, direction (+1 / -1)."""
+
+
+class Graphs(NamedTuple):
+    """A dense batch of graphs with one shared structure (jraph naming)."""
+
+    nodes: torch.Tensor
+    """[B, N, Fn] node features."""
+    edges: torch.Tensor
+    """[B, E, Fe] edge features."""
+    globals_: torch.Tensor
+    """[B, Fg] global features."""
+    senders: torch.Tensor
+    """[E] int64 sender node of each edge."""
+    receivers: torch.Tensor
+    """[E] int64 receiver node of each edge."""
+
+
+@dataclass(frozen=True)
+class GraphStructure:
+    """The fixed graph of one robot (derived from a :class:`gn_sim.robots.RobotTopology`).
+
+    Plain tuples so that it can be stored inside a serialised model and compared.
+    """
+
+    robot: str
+    """Robot name (``half_cheetah`` / ``ant``)."""
+    body_names: tuple[str, ...]
+    """Node names, state order."""
+    joint_names: tuple[str, ...]
+    """Actuated joints, actuator order."""
+    joint_parent_nodes: tuple[int, ...]
+    """Parent node of each joint."""
+    joint_child_nodes: tuple[int, ...]
+    """Child node of each joint."""
+
+    @classmethod
+    def from_topology(cls, topology: RobotTopology) -> GraphStructure:
+        return cls(
+            robot=topology.robot,
+            body_names=tuple(topology.body_names),
+            joint_names=tuple(topology.joint_names),
+            joint_parent_nodes=tuple(int(n) for n in topology.joint_parent_nodes),
+            joint_child_nodes=tuple(int(n) for n in topology.joint_child_nodes),
+        )
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> GraphStructure:
+        return cls(**{key: tuple(value) if isinstance(value, list) else value for key, value in values.items()})
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "robot": self.robot,
+            "body_names": list(self.body_names),
+            "joint_names": list(self.joint_names),
+            "joint_parent_nodes": list(self.joint_parent_nodes),
+            "joint_child_nodes": list(self.joint_child_nodes),
+        }
+
+    @property
+    def num_nodes(self) -> int:
+        return len(self.body_names)
+
+    @property
+    def num_joints(self) -> int:
+        return len(self.joint_names)
+
+    @property
+    def num_edges(self) -> int:
+        return 2 * len(self.joint_names)
+
+    @property
+    def state_dim(self) -> int:
+        """S = 13 N + 2 J."""
+        return NODE_FEATURES * self.num_nodes + JOINT_FEATURES * self.num_joints
+
+    @property
+    def action_dim(self) -> int:
+        return self.num_joints
+
+    @property
+    def senders(self) -> tuple[int, ...]:
+        """[E] parent->child edges first, then child->parent."""
+        return self.joint_parent_nodes + self.joint_child_nodes
+
+    @property
+    def receivers(self) -> tuple[int, ...]:
+        """[E]"""
+        return self.joint_child_nodes + self.joint_parent_nodes
+
+    @property
+    def edge_joints(self) -> tuple[int, ...]:
+        """[E] the joint of each edge."""
+        return tuple(range(self.num_joints)) * 2
+
+    @property
+    def edge_directions(self) -> tuple[float, ...]:
+        """[E] +1 parent->child, -1 child->parent."""
+        return (1.0,) * self.num_joints + (-1.0,) * self.num_joints
+
+
+class GraphIndex:
+    """The structure's index tensors on one device (built once, reused for every batch)."""
+
+    def __init__(self, structure: GraphStructure, device: torch.device | str) -> None:
+        self.structure = structure
+        self.device = torch.device(device)
+        self.senders = torch.tensor(structure.senders, dtype=torch.long, device=self.device)
+        """[E]"""
+        self.receivers = torch.tensor(structure.receivers, dtype=torch.long, device=self.device)
+        """[E]"""
+        self.edge_joints = torch.tensor(structure.edge_joints, dtype=torch.long, device=self.device)
+        """[E]"""
+        self.edge_directions = torch.tensor(structure.edge_directions, dtype=torch.float32, device=self.device)
+        """[E]"""
+
+
+def split_state(state: torch.Tensor, num_nodes: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``state [B, S]`` -> views ``nodes [B, N, 13]`` and ``joints [B, J, 2]`` (no copy)."""
+    split = NODE_FEATURES * num_nodes
+    batch = state.shape[0]
+    return state[:, :split].view(batch, num_nodes, NODE_FEATURES), state[:, split:].view(batch, -1, JOINT_FEATURES)
+
+
+def joint_edge_inputs(state: torch.Tensor, action: torch.Tensor, index: GraphIndex) -> torch.Tensor:
+    """Per-edge (action, joint angle, joint velocity) ``[B, E, 3]`` from ``state [B, S]``, ``action [B, A]``."""
+    _, joints = split_state(state, index.structure.num_nodes)
+    per_joint = torch.cat((action.unsqueeze(-1), joints), dim=-1)  # [B, J, 3]
+    return per_joint.index_select(1, index.edge_joints)
+
+
+def state_to_graph(state: torch.Tensor, action: torch.Tensor, index: GraphIndex, global_size: int = 10) -> Graphs:
+    """The paper's input graph of ``state [B, S]`` and ``action [B, A]``.
+
+    nodes ``[B, N, 13]`` (a view of the state), edges ``[B, E, 4]`` (action, joint angle, joint
+    velocity, direction), globals_ ``[B, global_size]`` zeros.
+    """
+    nodes, _ = split_state(state, index.structure.num_nodes)
+    per_edge = joint_edge_inputs(state, action, index)
+    direction = index.edge_directions.to(per_edge.dtype).view(1, -1, 1).expand(per_edge.shape[0], -1, 1)
+    edges = torch.cat((per_edge, direction), dim=-1)
+    globals_ = state.new_zeros(state.shape[0], global_size)
+    return Graphs(nodes, edges, globals_, index.senders, index.receivers)
+
+
+def graph_to_state(nodes: torch.Tensor, edges: torch.Tensor, num_joints: int) -> torch.Tensor:
+    """Inverse of :func:`state_to_graph` for the state: paper graph ``nodes [B, N, 13]``, ``edges
+    [B, E, 4]`` -> ``state [B, S]`` (joint angle/velocity from the parent->child edges)."""
+    batch = nodes.shape[0]
+    joints = edges[:, :num_joints, 1:3]
+    return torch.cat((nodes.reshape(batch, -1), joints.reshape(batch, -1)), dim=-1)
+
+
+def deltas_to_state_delta(node_deltas: torch.Tensor, joint_deltas: torch.Tensor) -> torch.Tensor:
+    """Per-node ``[B, N, 13]`` and per-joint ``[B, J, 2]`` deltas -> state delta ``[B, S]``."""
+    batch = node_deltas.shape[0]
+    return torch.cat((node_deltas.reshape(batch, -1), joint_deltas.reshape(batch, -1)), dim=-1)
+
+
+def state_delta_to_deltas(delta: torch.Tensor, num_nodes: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Inverse of :func:`deltas_to_state_delta`: views ``[B, N, 13]`` and ``[B, J, 2]``."""
+    return split_state(delta, num_nodes)

@@ -1,0 +1,95 @@
+"""The planning objective: the predicted return of candidate action sequences under a dynamics model.
+
+A planner only ever sees an :data:`Objective`, ``objective(actions [B, H, A]) -> returns [B]``; this module
+builds one from any :class:`DynamicsModel` (the learned GN / MLP of gn_model, or a dummy in the tests), a task
+reward (:mod:`gn_mpc.rewards`) and the current state ``[S]``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+import torch
+
+from gn_mpc.rewards import StepReward
+
+Objective = Callable[[torch.Tensor], torch.Tensor]
+"""``objective(actions [B, H, A]) -> returns [B]`` (float32, higher is better); must not keep ``actions``."""
+
+RewardFunction = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], StepReward]
+"""``reward(state [B, S], action [B, A], next_state [B, S]) -> StepReward``, e.g. :class:`gn_mpc.rewards.TaskReward`."""
+
+
+@runtime_checkable
+class DynamicsModel(Protocol):
+    """A forward model in physical units (the protocol of gn_model's ``ForwardModel``)."""
+
+    def predict_next(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """``state [B, S]`` (gn_sim.layout, world frame, SI), ``action [B, A]`` -> ``next_state [B, S]``."""
+        ...
+
+
+@dataclass(frozen=True)
+class ObjectiveConfig:
+    """How the model rollouts of an objective are batched."""
+
+    chunk_size: int = 1000
+    """Candidates rolled out together; bounds the model's activation memory to ``chunk_size`` x one step."""
+    invalid_return: float = -1.0e6
+    """Return given to a sequence whose predicted return is NaN or infinite (a diverging model)."""
+    dtype: torch.dtype = torch.float32
+    """Dtype of the rollout (state, actions, returns)."""
+
+    def __post_init__(self) -> None:
+        if self.chunk_size < 1:
+            raise ValueError(f"chunk_size must be >= 1, got {self.chunk_size}")
+
+
+def build_objective(
+    model: DynamicsModel,
+    reward: RewardFunction,
+    state: torch.Tensor | np.ndarray,
+    config: ObjectiveConfig = ObjectiveConfig(),
+    device: torch.device | str | None = None,
+) -> Objective:
+    """The predicted return ``sum_t r(s_t, a_t, s_{t+1})`` of each candidate, rolled out from ``state [S]``.
+
+    ``s_{t+1} = model.predict_next(s_t, a_t)``, no discount (the paper's J). A step whose reward says
+    ``terminated`` still counts; later steps of that candidate do not. Runs under ``torch.inference_mode``
+    in ``config.dtype``; candidates are processed ``config.chunk_size`` at a time. ``device``: where the
+    rollout runs (default: the device of ``state`` if it is a tensor, else cpu); the actions are moved there
+    and the returns come back on the actions' device.
+    """
+    if device is None:
+        device = state.device if isinstance(state, torch.Tensor) else torch.device("cpu")
+    start = torch.as_tensor(np.asarray(state) if not isinstance(state, torch.Tensor) else state)
+    start = start.to(device=device, dtype=config.dtype).reshape(-1)
+
+    def objective(actions: torch.Tensor) -> torch.Tensor:
+        if actions.dim() != 3:
+            raise ValueError(f"actions must be [B, H, A], got shape {tuple(actions.shape)}")
+        with torch.inference_mode():
+            batch, horizon, _ = actions.shape
+            # [H, B, A] contiguous: each step's actions are one contiguous block.
+            steps = actions.to(device=start.device, dtype=config.dtype).transpose(0, 1).contiguous()
+            returns = torch.empty(batch, dtype=config.dtype, device=start.device)
+            for first in range(0, batch, config.chunk_size):
+                last = min(first + config.chunk_size, batch)
+                current = start.expand(last - first, -1)
+                total = torch.zeros(last - first, dtype=config.dtype, device=start.device)
+                alive = torch.ones(last - first, dtype=torch.bool, device=start.device)
+                for t in range(horizon):
+                    action = steps[t, first:last]
+                    following = model.predict_next(current, action)
+                    step = reward(current, action, following)
+                    total = total + torch.where(alive, step.reward, torch.zeros_like(step.reward))
+                    alive = alive & ~step.terminated
+                    current = following
+                returns[first:last] = total
+            returns = torch.where(torch.isfinite(returns), returns, torch.full_like(returns, config.invalid_return))
+            return returns.to(actions.device)
+
+    return objective

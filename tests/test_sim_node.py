@@ -1,0 +1,238 @@
+"""sim_node as its own process (the installed executable), driven through rclpy over real DDS."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from gn_interfaces.msg import Action, FaultStatus, RobotState
+from gn_interfaces.srv import ApplyPerturbation, CrippleJoint, SetTerrain
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from ros_helpers import spin_until, start_node, stop_node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from gn_sim.layout import unpack_state
+from gn_sim.messages import state_vector_from_msg
+from gn_sim.robots import load_model, robot_topology, set_robot_state
+from gn_sim.ros_tools import ACTION_QOS, CLOCK_QOS, LATCHED_QOS, STATE_QOS
+
+
+class Probe(Node):
+    """Subscribes to every sim topic, keeps what arrives, and calls the services."""
+
+    def __init__(self) -> None:
+        super().__init__("sim_probe")
+        self.states: list[RobotState] = []
+        self.descriptions: list[str] = []
+        self.faults: list[FaultStatus] = []
+        self.diagnostics: list[DiagnosticArray] = []
+        self.joint_states: list[JointState] = []
+        self.clocks: list[Clock] = []
+        self.create_subscription(RobotState, "gn_sim/state", self.states.append, STATE_QOS)
+        self.create_subscription(String, "gn_sim/robot_description", lambda m: self.descriptions.append(m.data), LATCHED_QOS)
+        self.create_subscription(FaultStatus, "gn_sim/faults", self.faults.append, LATCHED_QOS)
+        self.create_subscription(DiagnosticArray, "diagnostics", self.diagnostics.append, 10)
+        self.create_subscription(JointState, "joint_states", self.joint_states.append, qos_profile_sensor_data)
+        self.create_subscription(Clock, "clock", self.clocks.append, CLOCK_QOS)
+        self.action_pub = self.create_publisher(Action, "gn_mpc/action", ACTION_QOS)
+
+    def call(self, service_type, name: str, request, timeout: float = 10.0):  # noqa: ANN001
+        client = self.create_client(service_type, name)
+        assert client.wait_for_service(timeout_sec=timeout), f"service {name} not available"
+        future = client.call_async(request)
+        assert spin_until(self, future.done, timeout), f"no response from {name}"
+        self.destroy_client(client)
+        return future.result()
+
+    def latest(self) -> RobotState:
+        return self.states[-1]
+
+    def act(self, action, state: RobotState | None = None) -> None:  # noqa: ANN001
+        state = state or self.latest()
+        self.action_pub.publish(Action(episode=state.episode, step=state.step, action=[float(a) for a in action]))
+
+    def step(self, action, timeout: float = 5.0) -> RobotState:  # noqa: ANN001
+        """Answer the latest state and wait for the next distinct one."""
+        current = self.latest()
+        self.act(action, current)
+        key = (current.episode, current.step)
+        assert spin_until(self, lambda: (self.latest().episode, self.latest().step) != key, timeout), "sim did not step"
+        return self.latest()
+
+
+@pytest.fixture(scope="module")
+def ros_context():
+    rclpy.init()
+    yield
+    rclpy.shutdown()
+
+
+def _start(tmp_path, **parameters):  # noqa: ANN001, ANN202
+    process = start_node("gn_sim", "sim_node", parameters, tmp_path / "sim_node.log")
+    probe = Probe()
+    assert spin_until(probe, lambda: bool(probe.states) and bool(probe.descriptions) and bool(probe.faults), 30.0), (
+        (tmp_path / "sim_node.log").read_text()
+    )
+    return process, probe
+
+
+@pytest.fixture
+def sim(tmp_path, ros_context):  # noqa: ANN001, ANN201
+    process, probe = _start(tmp_path, seed=0, action_timeout=0.3)
+    yield probe
+    probe.destroy_node()
+    assert stop_node(process) == 0, (tmp_path / "sim_node.log").read_text()
+
+
+def test_publishes_every_topic(sim: Probe) -> None:
+    state = sim.latest()
+    assert state.robot == "half_cheetah" and state.step == 0 and len(state.body_names) == 7
+    assert state.header.frame_id == "world" and state_vector_from_msg(state).shape == (103,)
+    assert "<mujoco" in sim.descriptions[-1]
+    assert list(sim.faults[-1].joint_strengths) == [1.0] * 6 and sim.faults[-1].terrain == "flat"
+    sim.step(np.zeros(6))
+    assert spin_until(sim, lambda: bool(sim.diagnostics) and bool(sim.joint_states) and bool(sim.clocks), 5.0)
+    values = {kv.key: kv.value for kv in sim.diagnostics[-1].status[0].values}
+    assert {"real_time_factor", "step", "episode"} <= values.keys()
+    assert sim.joint_states[-1].name == list(state.joint_names)
+    assert sim.clocks[-1].clock.sec + sim.clocks[-1].clock.nanosec * 1e-9 == pytest.approx(0.05, abs=1e-6)
+
+
+def test_lockstep_waits_and_republishes(sim: Probe) -> None:
+    start = len(sim.states)
+    spin_until(sim, lambda: False, 1.0)  # no action: the state is repeated every action_timeout (0.3 s)
+    repeats = sim.states[start:]
+    assert len(repeats) >= 2 and all((m.episode, m.step) == (0, 0) for m in repeats)
+    # an action for a wrong step is ignored
+    sim.action_pub.publish(Action(episode=0, step=5, action=[0.0] * 6))
+    spin_until(sim, lambda: False, 0.5)
+    assert sim.latest().step == 0
+    assert sim.step(np.ones(6)).step == 1
+
+
+def test_malformed_actions_are_dropped_and_the_node_survives(sim: Probe) -> None:
+    for bad in ([0.0] * 5, [math.nan] * 6, [math.inf] + [0.0] * 5, []):
+        sim.act(bad)
+    spin_until(sim, lambda: False, 0.8)
+    assert sim.latest().step == 0
+    big = sim.step([7.0, -7.0, 0.0, 0.0, 0.0, 0.0])
+    assert list(big.applied_action) == [1.0, -1.0, 0.0, 0.0, 0.0, 0.0]  # clipped to the control range
+
+
+def test_fault_services(sim: Probe) -> None:
+    ok = sim.call(CrippleJoint, "gn_sim/cripple_joint", CrippleJoint.Request(joint="bthigh", strength=0.0))
+    assert ok.success
+    assert spin_until(sim, lambda: sim.faults[-1].joint_strengths[0] == 0.0, 5.0)
+    bad = sim.call(CrippleJoint, "gn_sim/cripple_joint", CrippleJoint.Request(joint="knee", strength=0.0))
+    assert not bad.success and "knee" in bad.message and "bthigh" in bad.message
+    bad = sim.call(CrippleJoint, "gn_sim/cripple_joint", CrippleJoint.Request(joint="bshin", strength=2.0))
+    assert not bad.success and "[0, 1]" in bad.message
+    # the crippled joint produces no torque through the ROS interface either
+    sim.joint_states.clear()
+    sim.step([1.0] * 6)
+    assert spin_until(sim, lambda: bool(sim.joint_states), 5.0)
+    assert sim.joint_states[-1].effort[0] == 0.0 and sim.joint_states[-1].effort[1] != 0.0
+
+    push = ApplyPerturbation.Request(body="torso", duration=0.1)
+    push.wrench.force.z = 50.0
+    assert sim.call(ApplyPerturbation, "gn_sim/apply_perturbation", push).success
+    assert spin_until(sim, lambda: list(sim.faults[-1].perturbed_bodies) == ["torso"], 5.0)
+    sim.step(np.zeros(6))
+    sim.step(np.zeros(6))
+    assert spin_until(sim, lambda: not sim.faults[-1].perturbed_bodies, 5.0)  # ended after 0.1 s
+    push.body = "wing"
+    bad = sim.call(ApplyPerturbation, "gn_sim/apply_perturbation", push)
+    assert not bad.success and "torso" in bad.message
+    push.body, push.wrench.force.x = "torso", math.nan
+    assert not sim.call(ApplyPerturbation, "gn_sim/apply_perturbation", push).success
+
+    episode = sim.latest().episode
+    bad = sim.call(SetTerrain, "gn_sim/set_terrain", SetTerrain.Request(terrain="lava", seed=1))
+    assert not bad.success and "flat" in bad.message and "blocks" in bad.message
+    assert sim.call(SetTerrain, "gn_sim/set_terrain", SetTerrain.Request(terrain="blocks", seed=4)).success
+    assert spin_until(sim, lambda: "block_0" in sim.descriptions[-1] and sim.faults[-1].terrain == "blocks", 5.0)
+    assert spin_until(sim, lambda: sim.latest().episode == episode + 1 and sim.latest().step == 0, 5.0)
+    assert sim.faults[-1].joint_strengths[0] == 0.0  # faults survive the rebuild
+
+    assert sim.call(Trigger, "gn_sim/clear_faults", Trigger.Request()).success
+    assert spin_until(sim, lambda: list(sim.faults[-1].joint_strengths) == [1.0] * 6, 5.0)
+    assert sim.faults[-1].terrain == "blocks"
+    assert sim.call(Trigger, "gn_sim/reset", Trigger.Request()).success
+    assert spin_until(sim, lambda: sim.latest().episode == episode + 2, 5.0)
+
+
+def test_auto_reset_after_truncation(tmp_path, ros_context) -> None:  # noqa: ANN001
+    process, probe = _start(tmp_path, episode_steps=3)
+    try:
+        for _ in range(3):
+            last = probe.step(np.zeros(6))
+        assert spin_until(probe, lambda: probe.latest().episode == 1, 5.0)
+        truncated = [m for m in probe.states if m.truncated]
+        assert truncated and truncated[0].step == 3 and truncated[0].episode == 0
+        assert probe.latest().step == 0 and last is not None
+    finally:
+        probe.destroy_node()
+        assert stop_node(process) == 0
+
+
+def test_realtime_mode_steps_on_its_own(tmp_path, ros_context) -> None:  # noqa: ANN001
+    process, probe = _start(tmp_path, mode="realtime", real_time_factor=2.0)
+    try:
+        first = probe.latest()
+        started = time.monotonic()
+        spin_until(probe, lambda: False, 2.0)
+        last, wall = probe.latest(), time.monotonic() - started
+        assert last.episode == first.episode
+        sim_seconds = (last.header.stamp.sec - first.header.stamp.sec) + (
+            last.header.stamp.nanosec - first.header.stamp.nanosec
+        ) * 1e-9
+        # 2x real time: 2 s of sim per wall second; a loaded 2-core machine may lag, never lead
+        assert 0.5 <= sim_seconds / wall <= 2.2
+    finally:
+        probe.destroy_node()
+        assert stop_node(process) == 0
+
+
+def test_rejects_bad_parameters(tmp_path) -> None:  # noqa: ANN001
+    process = start_node("gn_sim", "sim_node", {"robot": "hexapod"}, tmp_path / "bad.log")
+    assert process.wait(30) == 2
+    assert "hexapod" in (tmp_path / "bad.log").read_text() and "half_cheetah" in (tmp_path / "bad.log").read_text()
+
+
+@pytest.mark.parametrize("robot,gym_id", [("half_cheetah", "HalfCheetah-v5"), ("ant", "Ant-v5")])
+def test_parity_with_gymnasium_through_ros(tmp_path, ros_context, robot: str, gym_id: str) -> None:  # noqa: ANN001
+    process, probe = _start(tmp_path, robot=robot, seed=11)
+    env = gym.make(gym_id)
+    env.reset(seed=11)
+    gym_data = env.unwrapped.data
+    model = load_model(probe.descriptions[-1])
+    data = mujoco.MjData(model)
+    topology = robot_topology(model)
+    rng = np.random.default_rng(2)
+    worst_state = worst_reward = 0.0
+    try:
+        for _ in range(1000):
+            action = rng.uniform(-1, 1, topology.action_dim)
+            _, reward, terminated, _, _ = env.step(action)
+            state = probe.step(action)
+            set_robot_state(model, data, topology, unpack_state(state_vector_from_msg(state), topology.num_nodes))
+            worst_state = max(worst_state, np.abs(data.qpos - gym_data.qpos).max(), np.abs(data.qvel - gym_data.qvel).max())
+            worst_reward = max(worst_reward, abs(state.reward - reward))
+            assert state.terminated == terminated
+            if terminated:
+                env.reset()
+                assert spin_until(probe, lambda: probe.latest().step == 0, 5.0)
+    finally:
+        probe.destroy_node()
+        stop_node(process)
+    assert worst_state <= 1e-9 and worst_reward <= 1e-9
