@@ -151,7 +151,9 @@ def test_blocks_change_the_contact_dynamics() -> None:
     assert len(dampings) > 10 and np.ptp(dampings) > 0
     other = load_model(world_mjcf(base_mjcf("half_cheetah"), "blocks", 6))
     assert not np.allclose(block_dampings(other), dampings)  # the seed draws the dampings
-    block_qpos = [blocks.model.jnt_qposadr[j] for j in range(blocks.model.njnt) if "block_" in blocks.model.joint(j).name]
+    block_qpos = [
+        blocks.model.jnt_qposadr[j] for j in range(blocks.model.njnt) if "block_" in blocks.model.joint(j).name
+    ]
     rng = np.random.default_rng(3)
     for _ in range(60):
         action = rng.uniform(-1, 1, 6)

@@ -39,7 +39,9 @@ class Probe(Node):
         self.joint_states: list[JointState] = []
         self.clocks: list[Clock] = []
         self.create_subscription(RobotState, "gn_sim/state", self.states.append, STATE_QOS)
-        self.create_subscription(String, "gn_sim/robot_description", lambda m: self.descriptions.append(m.data), LATCHED_QOS)
+        self.create_subscription(
+            String, "gn_sim/robot_description", lambda m: self.descriptions.append(m.data), LATCHED_QOS
+        )
         self.create_subscription(FaultStatus, "gn_sim/faults", self.faults.append, LATCHED_QOS)
         self.create_subscription(DiagnosticArray, "diagnostics", self.diagnostics.append, 10)
         self.create_subscription(JointState, "joint_states", self.joint_states.append, qos_profile_sensor_data)
@@ -81,8 +83,8 @@ def _start(tmp_path, **parameters):  # noqa: ANN001, ANN202
     process = start_node("gn_sim", "sim_node", parameters, tmp_path / "sim_node.log")
     probe = Probe()
     assert spin_until(probe, lambda: bool(probe.states) and bool(probe.descriptions) and bool(probe.faults), 30.0), (
-        (tmp_path / "sim_node.log").read_text()
-    )
+        tmp_path / "sim_node.log"
+    ).read_text()
     return process, probe
 
 
@@ -226,7 +228,9 @@ def test_parity_with_gymnasium_through_ros(tmp_path, ros_context, robot: str, gy
             _, reward, terminated, _, _ = env.step(action)
             state = probe.step(action)
             set_robot_state(model, data, topology, unpack_state(state_vector_from_msg(state), topology.num_nodes))
-            worst_state = max(worst_state, np.abs(data.qpos - gym_data.qpos).max(), np.abs(data.qvel - gym_data.qvel).max())
+            worst_state = max(
+                worst_state, np.abs(data.qpos - gym_data.qpos).max(), np.abs(data.qvel - gym_data.qvel).max()
+            )
             worst_reward = max(worst_reward, abs(state.reward - reward))
             assert state.terminated == terminated
             if terminated:

@@ -65,8 +65,9 @@ class MPPIConfig:
     iterations: int = 1
     """Weighted-average updates of the mean sequence per plan."""
     temperature: float = 0.1
-    """Softmax temperature of the weights ``exp((R - max R) / (temperature * std(R)))``: relative to the spread
-    of the candidates' returns, so it needs no retuning across robots and reward scales."""
+    """Softmax temperature of the weights ``exp((R - max R) / (temperature * spread))``, with ``spread`` the std
+    of the upper half of the candidates' returns (robust to diverging or terminated candidates): relative, so
+    it needs no retuning across robots and reward scales."""
     noise_std: float = 0.5
     """Marginal std of the action noise, in half-widths of the action range."""
     smoothing: float = 0.5
@@ -190,7 +191,7 @@ class RandomShooting(Planner):
             actions=plan.clone(),
             predicted_return=float(returns[best]),
             evaluations=candidates.shape[0],
-            extras={"mean_return": float(returns[torch.isfinite(returns)].mean()) if torch.isfinite(returns).any() else -math.inf},
+            extras={"mean_return": _finite_mean(returns)},
         )
 
 
@@ -238,8 +239,9 @@ class CEM(Planner):
 
 
 class MPPI(Planner):
-    """MPPI: perturb the mean sequence with smoothed Gaussian noise, average the samples with weights
-    ``softmax(R / (temperature * std(R)))``; warm-starts from the shifted previous mean."""
+    """MPPI: perturb the mean sequence with smoothed Gaussian noise, average the (clipped) samples with weights
+    ``softmax(R / (temperature * spread))``; warm-starts from the shifted previous mean. Returns the updated mean.
+    """
 
     name = "mppi"
     config: MPPIConfig
@@ -267,7 +269,7 @@ class MPPI(Planner):
             if not bool(finite.any()):
                 break
             best_return = max(best_return, float(returns.max()))
-            spread = returns[finite].std(unbiased=False) if int(finite.sum()) > 1 else returns.new_tensor(0.0)
+            spread = _upper_half_std(returns[finite])
             scale = config.temperature * torch.clamp(spread, min=1e-6)
             weights = torch.softmax((returns - returns.max()) / scale, dim=0)  # -inf -> weight 0
             mean = torch.einsum("b,bha->ha", weights, candidates)
@@ -294,6 +296,19 @@ class MPPI(Planner):
         for t in range(1, white.shape[1]):
             noise[:, t] = coefficient * noise[:, t - 1] + innovation * white[:, t]
         return noise
+
+
+def _finite_mean(values: torch.Tensor) -> float:
+    finite = values[torch.isfinite(values)]
+    return float(finite.mean()) if finite.numel() else -math.inf
+
+
+def _upper_half_std(returns: torch.Tensor) -> torch.Tensor:
+    """Std of the returns at or above their median (0 for fewer than two)."""
+    if returns.numel() < 2:
+        return returns.new_tensor(0.0)
+    upper = returns[returns >= returns.median()]
+    return upper.std(unbiased=False) if upper.numel() > 1 else returns.new_tensor(0.0)
 
 
 _PLANNER_CLASSES: dict[str, tuple[type[Planner], type]] = {

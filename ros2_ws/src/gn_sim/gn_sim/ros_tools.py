@@ -20,6 +20,7 @@ from typing import Any, TypeVar
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -97,7 +98,10 @@ def declare_config(
                 ]
         if field.name in choices:
             descriptor.additional_constraints = "one of: " + ", ".join(choices[field.name])
-        value = node.declare_parameter(field.name, default, descriptor).value
+        try:
+            value = node.declare_parameter(field.name, default, descriptor).value
+        except (InvalidParameterValueException, InvalidParameterTypeException) as error:
+            raise ValueError(f"parameter {field.name}: {error}") from error
         if field.name in choices and value not in choices[field.name]:
             raise ValueError(
                 f"parameter {field.name}={value!r} is not valid; choose one of: {', '.join(choices[field.name])}"

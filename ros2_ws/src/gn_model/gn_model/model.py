@@ -1,0 +1,188 @@
+"""The forward model the planner and the trainer use: features, normaliser, core, physical units.
+
+``ForwardModel.predict_next(state [B, S], action [B, A]) -> next_state [B, S]`` works in SI
+units (the :mod:`gn_sim.layout` state vector). Inside::
+
+    features  = state, with node x/y made relative to the root's x/y (if configured)   [B, S]
+    delta_hat = denormalise(core(normalise(features), normalise(action)))                  [B, S]
+    next      = state + delta_hat, node quaternions rescaled to unit norm (if configured)
+
+The core is a :class:`gn_model.networks.GraphNetwork` (``gn``) or
+:class:`gn_model.networks.MLPDynamics` (``mlp``). Call it under ``torch.no_grad()`` (or
+``torch.inference_mode()``) for planning: then it works in place where it can.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import torch
+from torch import nn
+
+from gn_model.config import ModelConfig
+from gn_model.graph import GraphStructure
+from gn_model.networks import GraphNetwork, MLPDynamics
+from gn_model.normaliser import Normaliser
+from gn_sim.layout import NODE_FEATURES, QUATERNION
+
+
+class TransitionBatch(NamedTuple):
+    """K consecutive transitions of one episode per row (K = 1: plain transitions)."""
+
+    states: torch.Tensor
+    """[B, K, S] s_t ... s_{t+K-1}"""
+    actions: torch.Tensor
+    """[B, K, A] a_t ... a_{t+K-1}"""
+    deltas: torch.Tensor
+    """[B, K, S] s_{t+k+1} - s_{t+k} (computed in float64 before the cast)"""
+
+
+class ForwardModel(nn.Module):
+    """A learned ``s_{t+1} = s_t + f(s_t, a_t)`` with its normaliser and configuration."""
+
+    def __init__(self, config: ModelConfig, structure: GraphStructure, device: torch.device | str = "cpu") -> None:
+        super().__init__()
+        self.config = config
+        self.structure = structure
+        self.info: dict[str, Any] = {}
+        """Free-form metadata saved with the model (dataset size, losses, version ...)."""
+        device = torch.device(device)
+        state_dim, action_dim = structure.state_dim, structure.action_dim
+        self.normaliser = Normaliser(state_dim, action_dim, enabled=config.features.normalise, device=device)
+        if config.architecture == "gn":
+            self.core: nn.Module = GraphNetwork(structure, config.features, config.gn, device)
+        else:
+            self.core = MLPDynamics(state_dim, action_dim, config.mlp, device)
+        # [13] mask of the node features that become root-relative (x, y).
+        relative = torch.zeros(NODE_FEATURES, device=device)
+        if config.features.relative_positions:
+            relative[0:2] = 1.0
+        self.register_buffer("relative_mask", relative)
+        self.to(device)
+
+    # --- properties ---------------------------------------------------------------------
+    @property
+    def device(self) -> torch.device:
+        return self.relative_mask.device
+
+    @property
+    def architecture(self) -> str:
+        return self.config.architecture
+
+    @property
+    def state_dim(self) -> int:
+        return self.structure.state_dim
+
+    @property
+    def action_dim(self) -> int:
+        return self.structure.action_dim
+
+    def num_parameters(self) -> int:
+        """Trainable parameters (the normaliser's statistics are buffers, not counted)."""
+        return sum(p.numel() for p in self.parameters())
+
+    # --- prediction ---------------------------------------------------------------------
+    def features(self, state: torch.Tensor) -> torch.Tensor:
+        """Input features ``[B, S]`` of ``state [B, S]`` (SI units, before normalisation)."""
+        if not self.config.features.relative_positions:
+            return state
+        num_nodes = self.structure.num_nodes
+        split = NODE_FEATURES * num_nodes
+        nodes = state[:, :split].view(-1, num_nodes, NODE_FEATURES)
+        relative = nodes - nodes[:, :1] * self.relative_mask  # root x, y subtracted from every node's x, y
+        return torch.cat((relative.reshape(state.shape[0], split), state[:, split:]), dim=-1)
+
+    def _core_delta(self, features: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        normaliser = self.normaliser
+        out = self.core(normaliser.normalise_features(features), normaliser.normalise_action(action))
+        return normaliser.denormalise_delta(out)
+
+    def predict_delta(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """``s_{t+1} - s_t`` ``[B, S]`` (SI) for ``state [B, S]`` and ``action [B, A]``."""
+        state, action = self._as_input(state), self._as_input(action)
+        return self._core_delta(self.features(state), action)
+
+    def predict_next(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """``s_{t+1}`` ``[B, S]`` (SI) for ``state [B, S]`` and ``action [B, A]``."""
+        state = self._as_input(state)
+        delta = self.predict_delta(state, action)
+        next_state = delta.add_(state) if not torch.is_grad_enabled() else state + delta
+        if self.config.renormalise_quaternions:
+            next_state = renormalise_quaternions(next_state, self.structure.num_nodes)
+        return next_state
+
+    def rollout(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Open-loop states ``[B, H, S]`` (s_{t+1} ... s_{t+H}) from ``state [B, S]``, ``actions [B, H, A]``."""
+        states = []
+        current = self._as_input(state)
+        for step in range(actions.shape[1]):
+            current = self.predict_next(current, actions[:, step])
+            states.append(current)
+        return torch.stack(states, dim=1)
+
+    def _as_input(self, values: torch.Tensor) -> torch.Tensor:
+        if isinstance(values, torch.Tensor) and values.device == self.device and values.dtype == torch.float32:
+            return values
+        return torch.as_tensor(values, dtype=torch.float32, device=self.device)
+
+    # --- training -----------------------------------------------------------------------
+    def fit_normaliser(self, states: torch.Tensor, actions: torch.Tensor, deltas: torch.Tensor) -> None:
+        """Fit the normaliser on transitions ``states [T, S]``, ``actions [T, A]``, ``deltas [T, S]``."""
+        states = self._as_input(states)
+        with torch.no_grad():
+            features = self.features(states)
+        self.normaliser.fit(features, actions, deltas)
+
+    def loss(
+        self,
+        batch: TransitionBatch,
+        kind: str = "normalised_mse",
+        input_noise: float = 0.0,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """Mean over the K steps of the open-loop loss of ``batch`` (K = 1: one-step loss).
+
+        Step k feeds the model its own prediction of s_{t+k} (the data's s_t at k = 0, plus
+        Gaussian noise of ``input_noise`` data stds on the features when > 0) and scores the
+        error of its prediction of s_{t+k+1}. ``kind``: ``paper_l2`` = 1/2 sum of squares in SI
+        units (section 3.2), ``normalised_mse`` = mean over the varying dimensions of the squared
+        error in target stds. Quaternions are not renormalised inside this loss.
+        """
+        steps = batch.states.shape[1]
+        error: torch.Tensor | None = None  # s_hat_{t+k} - s_{t+k}
+        total = batch.states.new_zeros(())
+        weight = self.normaliser.delta_error_scale()
+        informative = weight.count_nonzero().clamp_min(1)
+        for step in range(steps):
+            state = batch.states[:, step] if error is None else batch.states[:, step] + error
+            features = self.features(state)
+            if input_noise > 0 and step == 0:
+                noise = torch.randn(features.shape, generator=generator, device=features.device)
+                features = features + noise * (input_noise * self.normaliser.feature_noise_scale())
+            step_error = self._core_delta(features, batch.actions[:, step]) - batch.deltas[:, step]
+            error = step_error if error is None else error + step_error
+            if kind == "paper_l2":
+                total = total + 0.5 * error.square().sum(dim=-1).mean()
+            elif kind == "normalised_mse":
+                total = total + (error * weight).square().sum(dim=-1).mean() / informative
+            else:
+                raise ValueError(f"unknown loss {kind!r}")
+        return total / steps
+
+    def normalised_error(self, predicted_delta: torch.Tensor, true_delta: torch.Tensor) -> torch.Tensor:
+        """Mean squared error ``[B]`` in units of the normaliser's delta std (varying dims only)."""
+        weight = self.normaliser.delta_error_scale()
+        return ((predicted_delta - true_delta) * weight).square().sum(dim=-1) / weight.count_nonzero().clamp_min(1)
+
+
+def renormalise_quaternions(state: torch.Tensor, num_nodes: int) -> torch.Tensor:
+    """Scale every node quaternion of ``state [B, S]`` to unit norm (in place without grad)."""
+    split = NODE_FEATURES * num_nodes
+    nodes = state[:, :split].view(state.shape[0], num_nodes, NODE_FEATURES)
+    quaternions = nodes[..., QUATERNION]
+    norm = quaternions.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+    if not torch.is_grad_enabled():
+        quaternions.div_(norm)
+        return state
+    nodes = torch.cat((nodes[..., : QUATERNION.start], quaternions / norm, nodes[..., QUATERNION.stop :]), dim=-1)
+    return torch.cat((nodes.reshape(state.shape[0], split), state[:, split:]), dim=-1)

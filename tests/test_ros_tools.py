@@ -1,0 +1,68 @@
+"""Parameters are declared from the config dataclasses with their docstrings, ranges and choices."""
+
+from __future__ import annotations
+
+import pytest
+import rclpy
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from gn_sim.config import MODES, SimConfig
+from gn_sim.robots import ROBOTS
+from gn_sim.ros_tools import declare_config, field_docs
+
+
+def test_every_sim_config_field_is_documented() -> None:
+    docs = field_docs(SimConfig)
+    assert set(docs) == {
+        "robot",
+        "seed",
+        "episode_steps",
+        "terrain",
+        "terrain_seed",
+        "mode",
+        "real_time_factor",
+        "action_timeout",
+    }
+    assert all(len(text) > 10 for text in docs.values())
+
+
+@pytest.fixture
+def node():
+    rclpy.init()
+    created: list[Node] = []
+
+    def make(overrides: dict | None = None) -> Node:
+        parameters = [Parameter(k, value=v) for k, v in (overrides or {}).items()]
+        instance = Node(f"params_probe_{len(created)}", parameter_overrides=parameters)
+        created.append(instance)
+        return instance
+
+    yield make
+    for instance in created:
+        instance.destroy_node()
+    rclpy.shutdown()
+
+
+def test_declared_parameters_have_descriptions_ranges_and_are_read_only(node) -> None:  # noqa: ANN001
+    probe = node({"robot": "ant", "seed": 9})
+    config = declare_config(probe, SimConfig, ranges={"seed": (0, 100)}, choices={"robot": ROBOTS, "mode": MODES})
+    assert config.robot == "ant" and config.seed == 9 and config.mode == "lockstep"
+    descriptor = probe.describe_parameter("seed")
+    assert "reset noise" in descriptor.description and descriptor.read_only
+    assert descriptor.integer_range[0].to_value == 100
+    assert "half_cheetah" in probe.describe_parameter("robot").additional_constraints
+    result = probe.set_parameters([Parameter("seed", value=3)])[0]
+    assert not result.successful  # frozen after start
+
+
+def test_invalid_choice_names_the_valid_ones(node) -> None:  # noqa: ANN001
+    with pytest.raises(ValueError, match="half_cheetah, ant"):
+        declare_config(node({"robot": "spider"}), SimConfig, choices={"robot": ROBOTS})
+
+
+def test_out_of_range_or_mistyped_values_raise_value_error(node) -> None:  # noqa: ANN001
+    with pytest.raises(ValueError, match="seed"):
+        declare_config(node({"seed": 500}), SimConfig, ranges={"seed": (0, 100)})
+    with pytest.raises(ValueError, match="seed"):
+        declare_config(node({"seed": "zero"}), SimConfig)
