@@ -171,10 +171,18 @@ class ModelNodeConfig:
     """Checkpoint file to fine-tune from ('' : start from the data_dir checkpoint, else from scratch)."""
     seed: int = 0
     """Seed of the weight initialisation, the episode split and the shuffling."""
+    preset: str = ""
+    """Model preset (``paper``, ``gn_best``, ``mlp``, ``mlp_paper``); '' : the architecture's default."""
+    torch_threads: int = 1
+    """Torch CPU threads of the training thread (the simulator and the planner need the other cores)."""
+    flush_period: float = 0.5
+    """Seconds between writes of new transitions to data_dir (at most this much data is lost on SIGKILL)."""
 
     def __post_init__(self) -> None:
         if self.architecture not in ARCHITECTURES:
             raise ValueError(f"unknown architecture {self.architecture!r}; valid: {', '.join(ARCHITECTURES)}")
+        if self.torch_threads < 1 or not self.flush_period > 0:
+            raise ValueError("torch_threads must be >= 1 and flush_period > 0")
         if self.train_every < 1 or self.epochs_per_update < 1 or self.batch_size < 1:
             raise ValueError("train_every, epochs_per_update and batch_size must be >= 1")
         if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):

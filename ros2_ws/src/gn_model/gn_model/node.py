@@ -1,0 +1,248 @@
+"""``model_node``: online training of the forward model (thin wiring around the gn_model core).
+
+Pairs consecutive ``gn_sim/state`` messages into transitions, keeps them in the crash-safe
+:class:`gn_model.buffer.TransitionBuffer` under ``data_dir``, retrains in a background thread
+every ``train_every`` new transitions, and publishes ``gn_model/weights`` (latched) after each
+training. Receiving never waits for training: the subscription callback only converts and
+queues; the training thread works on a snapshot.
+"""
+
+from __future__ import annotations
+
+import array
+import dataclasses
+import math
+import os
+import time
+
+import torch
+from diagnostic_msgs.msg import DiagnosticArray
+from gn_interfaces.msg import ModelWeights, RobotState
+from rclpy.node import Node
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from gn_model.buffer import TransitionBuffer, TransitionPairer
+from gn_model.config import ARCHITECTURES, ModelNodeConfig
+from gn_model.graph import GraphStructure
+from gn_model.model import ForwardModel
+from gn_model.presets import PRESETS, build_model, resolve_preset
+from gn_model.serialisation import load_checkpoint, model_to_bytes, save_checkpoint
+from gn_model.training import BackgroundTraining, TrainProgress
+from gn_sim.messages import state_vector_from_msg
+from gn_sim.robots import topology_from_mjcf
+from gn_sim.ros_tools import DIAGNOSTICS_QOS, LATCHED_QOS, STATE_QOS, declare_config, diagnostics, spin_node
+
+CHECKPOINT_NAME = "checkpoint.pt"
+
+
+class ModelNode(Node):
+    def __init__(self) -> None:
+        super().__init__("gn_model")
+        self.config: ModelNodeConfig = declare_config(
+            self,
+            ModelNodeConfig,
+            ranges={
+                "train_every": (1, 10**9),
+                "epochs_per_update": (1, 10**6),
+                "batch_size": (1, 10**6),
+                "learning_rate": (1e-8, 10.0),
+                "seed": (0, 2**31 - 1),
+                "torch_threads": (1, 256),
+                "flush_period": (0.01, 60.0),
+            },
+            choices={"architecture": ARCHITECTURES, "preset": ("", *PRESETS)},
+        )
+        config = self.config
+        self.preset = resolve_preset(config.architecture, config.preset or None)
+        self.device = torch.device(config.device)  # raises a clear RuntimeError on a bad device name
+        if self.device.type == "cuda" and not torch.cuda.is_available():
+            raise ValueError(f"device {config.device!r} requested but CUDA is not available")
+        torch.set_num_threads(config.torch_threads)
+        self.train_config = dataclasses.replace(
+            self.preset.train,
+            epochs=config.epochs_per_update,
+            batch_size=config.batch_size,
+            learning_rate=config.learning_rate,
+            seed=config.seed,
+        )
+        self.checkpoint_path = os.path.join(config.data_dir, CHECKPOINT_NAME)
+        self.buffer = TransitionBuffer(config.data_dir)
+        report = self.buffer.load_report
+        self.get_logger().info(f"buffer {config.data_dir}: {len(self.buffer)} transitions loaded ({report})")
+        self.pairer = TransitionPairer(self.buffer.next_episode_id)
+        self.model: ForwardModel | None = None
+        self.version = 0
+        self.train_loss = math.nan
+        self.validation_loss = math.nan
+        self._load_initial_model()
+        self.new_transitions = 0
+        self.training: BackgroundTraining | None = None
+        self.training_started = 0.0
+        self.training_size = 0
+        self.structure: GraphStructure | None = None
+
+        self.weights_pub = self.create_publisher(ModelWeights, "gn_model/weights", LATCHED_QOS)
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, "diagnostics", DIAGNOSTICS_QOS)
+        self.create_subscription(RobotState, "gn_sim/state", self.on_state, STATE_QOS)
+        self.create_subscription(String, "gn_sim/robot_description", self.on_description, LATCHED_QOS)
+        self.create_service(Trigger, "gn_model/save", self.on_save)
+        self.create_timer(config.flush_period, self.buffer.flush)
+        self.create_timer(0.1, self.on_training_timer)
+        self.create_timer(1.0, self.on_diagnostics_timer)
+        if self.model is not None and self.version > 0:
+            self.publish_weights()
+        self.get_logger().info(
+            f"{config.architecture} preset {self.preset.model.preset}, retrain every {config.train_every} "
+            f"transitions for {config.epochs_per_update} epochs on {self.device}"
+        )
+
+    # --- models --------------------------------------------------------------------------
+    def _load_initial_model(self) -> None:
+        path = self.config.init_weights or (self.checkpoint_path if os.path.exists(self.checkpoint_path) else "")
+        if not path:
+            return
+        if not os.path.exists(path):
+            raise ValueError(f"init_weights {path!r} does not exist")
+        model = load_checkpoint(path, self.device)
+        if model.architecture != self.config.architecture:
+            raise ValueError(f"checkpoint {path} is a {model.architecture!r} model, not {self.config.architecture!r}")
+        self.model = model
+        self.version = int(model.info.get("version", 0))
+        self.train_loss = float(model.info.get("train_loss", math.nan))
+        self.validation_loss = float(model.info.get("validation_loss", math.nan))
+        source = "fine-tuning from" if self.config.init_weights else "resuming from"
+        self.get_logger().info(f"{source} {path} (version {self.version})")
+
+    def on_description(self, msg: String) -> None:
+        try:
+            structure = GraphStructure.from_topology(topology_from_mjcf(msg.data))
+        except ValueError as error:
+            self.get_logger().error(f"ignored robot_description: {error}")
+            return
+        if self.model is not None and self.model.structure != structure:
+            self.get_logger().error("robot_description does not match the loaded model's graph; keeping the model")
+            return
+        self.structure = structure
+        if self.model is None:
+            self.model = build_model(
+                self.config.architecture, self.preset.model.preset, structure, self.device, self.config.seed
+            )
+            self.get_logger().info(
+                f"new {self.config.architecture} model with {self.model.num_parameters()} parameters"
+            )
+
+    # --- data ----------------------------------------------------------------------------
+    def on_state(self, msg: RobotState) -> None:
+        try:
+            state = state_vector_from_msg(msg)
+            transition = self.pairer.add(msg.episode, msg.step, state, msg.applied_action)
+            if transition is not None:
+                self.buffer.append(
+                    transition.episode, transition.step, transition.state, transition.action, transition.next_state
+                )
+                self.new_transitions += 1
+        except ValueError as error:
+            self.get_logger().warning(f"dropped state {msg.episode}/{msg.step}: {error}", throttle_duration_sec=5.0)
+
+    # --- training ------------------------------------------------------------------------
+    def on_training_timer(self) -> None:
+        if self.training is not None:
+            if self.training.done():
+                self._finish_training(self.training)
+                self.training = None
+            return
+        if self.model is None or self.new_transitions < self.config.train_every or len(self.buffer) < 2:
+            return
+        self.new_transitions = 0
+        data = self.buffer.snapshot()
+        self.training_size = len(data)
+        self.training_started = time.monotonic()
+        self.get_logger().info(f"training v{self.version + 1} on {len(data)} transitions")
+        self.training = BackgroundTraining(self.model, self.train_config, data, progress=self._on_progress)
+
+    def _on_progress(self, progress: TrainProgress) -> None:
+        if progress.epoch == progress.epochs or progress.epoch % 5 == 0:
+            self.get_logger().info(
+                f"  epoch {progress.epoch}/{progress.epochs} train {progress.train_loss:.4g} "
+                f"validation {progress.validation_loss:.4g} ({progress.seconds:.1f} s)"
+            )
+
+    def _finish_training(self, training: BackgroundTraining) -> None:
+        if training.error is not None or training.result is None:
+            self.get_logger().error(f"training failed: {training.error!r}; keeping version {self.version}")
+            return
+        result = training.result
+        if not math.isfinite(result.train_loss):
+            self.get_logger().error("training diverged (non-finite loss); keeping the previous weights")
+            return
+        self.model = training.model
+        self.version += 1
+        self.train_loss, self.validation_loss = result.train_loss, result.validation_loss
+        self.model.info.update(
+            version=self.version,
+            dataset_size=self.training_size,
+            train_loss=self.train_loss,
+            validation_loss=self.validation_loss,
+            validation_mse=result.validation_mse,
+        )
+        self.publish_weights()
+        self.save_checkpoint()
+        self.get_logger().info(
+            f"weights v{self.version}: train {self.train_loss:.4g} validation {self.validation_loss:.4g} "
+            f"({time.monotonic() - self.training_started:.1f} s, {result.epochs} epochs)"
+        )
+
+    def publish_weights(self) -> None:
+        assert self.model is not None
+        msg = ModelWeights()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.version = self.version
+        msg.architecture = self.model.architecture
+        msg.robot = self.model.structure.robot
+        msg.data = array.array("B", model_to_bytes(self.model))
+        msg.dataset_size = int(self.model.info.get("dataset_size", 0))
+        msg.train_loss = float(self.train_loss)
+        msg.validation_loss = float(self.validation_loss)
+        self.weights_pub.publish(msg)
+
+    def save_checkpoint(self) -> None:
+        if self.model is not None and self.version > 0:
+            save_checkpoint(self.checkpoint_path, self.model)
+
+    # --- services, diagnostics, shutdown -------------------------------------------------
+    def on_save(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        try:
+            written = self.buffer.flush()
+            self.save_checkpoint()
+        except OSError as error:
+            response.success, response.message = False, f"could not write to {self.config.data_dir}: {error}"
+            return response
+        response.success = True
+        response.message = (
+            f"{len(self.buffer)} transitions ({written} new) and version {self.version} in {self.config.data_dir}"
+        )
+        return response
+
+    def on_diagnostics_timer(self) -> None:
+        values = {
+            "dataset_size": len(self.buffer),
+            "train_loss": self.train_loss,
+            "validation_loss": self.validation_loss,
+            "weights_version": self.version,
+            "training": self.training is not None,
+            "ignored_states": self.pairer.ignored,
+        }
+        self.diagnostics_pub.publish(diagnostics(self, values))
+
+    def close(self) -> None:
+        """On SIGTERM/Ctrl-C: stop training, write the buffer and the checkpoint."""
+        if self.training is not None:
+            self.training.cancel()
+            self.training.wait(5.0)
+        self.buffer.close()
+        self.save_checkpoint()
+
+
+def main(args: list[str] | None = None) -> None:
+    spin_node(ModelNode, args)

@@ -1,0 +1,243 @@
+"""``mpc_node``: plans one action per ``gn_sim/state`` on the latest model (thin wiring around gn_mpc).
+
+The subscription callbacks only store the newest state, swap in new weights, or update the
+oracle's faults; planning runs in its own thread on the newest state, so a weights message
+never delays a reply and, in ``realtime`` simulation, stale states are skipped.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import deque
+
+import numpy as np
+import torch
+from diagnostic_msgs.msg import DiagnosticArray
+from gn_interfaces.msg import Action, FaultStatus, ModelWeights, RobotState
+from rclpy.node import Node
+from std_msgs.msg import String
+
+from gn_model.serialisation import model_from_bytes
+from gn_mpc.config import MODELS, MPCConfig
+from gn_mpc.objective import build_objective
+from gn_mpc.oracle import OracleModel
+from gn_mpc.planners import PLANNERS, Planner, make_planner, planner_config
+from gn_mpc.rewards import DEFAULT_DT, TaskReward, make_task_reward
+from gn_sim.messages import faults_from_msg, state_vector_from_msg
+from gn_sim.robots import ROBOTS, load_model, robot_from_model_names, robot_spec
+from gn_sim.ros_tools import ACTION_QOS, DIAGNOSTICS_QOS, LATCHED_QOS, STATE_QOS, declare_config, diagnostics, spin_node
+
+PLAN_TIME_WINDOW = 200
+
+
+class MPCNode(Node):
+    def __init__(self) -> None:
+        super().__init__("gn_mpc")
+        self.config: MPCConfig = declare_config(
+            self,
+            MPCConfig,
+            ranges={
+                "horizon": (1, 1000),
+                "candidates": (1, 10**6),
+                "iterations": (1, 1000),
+                "random_steps": (0, 10**9),
+                "seed": (0, 2**31 - 1),
+            },
+            choices={"planner": PLANNERS, "model": MODELS},
+        )
+        self.device = torch.device(self.config.device)
+        if self.device.type == "cuda" and not torch.cuda.is_available():
+            raise ValueError(f"device {self.config.device!r} requested but CUDA is not available")
+        self.rng = np.random.default_rng(self.config.seed)
+        self.lock = threading.Lock()
+        self.wake = threading.Event()
+        self.running = True
+        self.pending: RobotState | None = None
+        self.learned_model = None
+        self.weights_version = 0
+        self.oracle: OracleModel | None = None
+        self.faults = None
+        self.fault_time: float | None = None
+        self.action_low: np.ndarray | None = None
+        self.action_high: np.ndarray | None = None
+        self.planner: Planner | None = None
+        self.answered_key: tuple[int, int] | None = None
+        self.answered_action: list[float] = []
+        self.current_episode: int | None = None
+        self.states_answered = 0
+        self.plan_ms: deque[float] = deque(maxlen=PLAN_TIME_WINDOW)
+        self.predicted_return = math.nan
+        self.mode = "random"
+        self.control_dt = DEFAULT_DT
+        self.reward: TaskReward | None = None
+        self.used_version = 0
+
+        self.action_pub = self.create_publisher(Action, "gn_mpc/action", ACTION_QOS)
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, "diagnostics", DIAGNOSTICS_QOS)
+        self.create_subscription(RobotState, "gn_sim/state", self.on_state, STATE_QOS)
+        self.create_subscription(ModelWeights, "gn_model/weights", self.on_weights, LATCHED_QOS)
+        self.create_subscription(String, "gn_sim/robot_description", self.on_description, LATCHED_QOS)
+        self.create_subscription(FaultStatus, "gn_sim/faults", self.on_faults, LATCHED_QOS)
+        self.create_timer(1.0, self.on_diagnostics_timer)
+        self.thread = threading.Thread(target=self.planning_loop, name="gn_mpc-planning", daemon=True)
+        self.thread.start()
+        self.get_logger().info(
+            f"{self.config.planner} on the {self.config.model} model: K={self.config.candidates}, "
+            f"H={self.config.horizon}, {self.config.iterations} iterations, {self.config.random_steps} random steps"
+        )
+
+    # --- inputs (executor thread) -------------------------------------------------------
+    def on_state(self, msg: RobotState) -> None:
+        with self.lock:
+            self.pending = msg
+        self.wake.set()
+
+    def on_weights(self, msg: ModelWeights) -> None:
+        try:
+            model = model_from_bytes(bytes(msg.data), self.device)
+        except (ValueError, RuntimeError) as error:
+            self.get_logger().error(f"ignored weights v{msg.version}: {error}")
+            return
+        with self.lock:
+            self.learned_model, self.weights_version = model, int(msg.version)
+        self.get_logger().info(f"weights v{msg.version} ({msg.architecture}, {msg.dataset_size} transitions)")
+
+    def on_description(self, msg: String) -> None:
+        try:
+            model = load_model(msg.data)
+            oracle = OracleModel(msg.data) if self.config.model == "oracle" else None
+        except ValueError as error:
+            self.get_logger().error(f"ignored robot_description: {error}")
+            return
+        with self.lock:
+            self.action_low = model.actuator_ctrlrange[:, 0].copy()
+            self.action_high = model.actuator_ctrlrange[:, 1].copy()
+            robot = robot_from_model_names(model)
+            if robot in ROBOTS:
+                self.control_dt = float(model.opt.timestep) * robot_spec(robot).frame_skip
+                self.reward = None
+            if self.oracle is not None:
+                self.oracle.close()
+            self.oracle = oracle
+            self._apply_faults()
+
+    def on_faults(self, msg: FaultStatus) -> None:
+        with self.lock:
+            self.faults = faults_from_msg(msg)
+            self.fault_time = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+            self._apply_faults()
+
+    def _apply_faults(self) -> None:
+        if self.oracle is None or self.faults is None:
+            return
+        try:
+            strengths = dict(zip(self.faults.joint_names, self.faults.joint_strengths))
+            self.oracle.update_faults(strengths, self.faults.perturbations, self.fault_time)
+        except ValueError as error:
+            self.get_logger().error(f"oracle ignored faults: {error}")
+
+    # --- planning (own thread) ------------------------------------------------------------
+    def planning_loop(self) -> None:
+        while self.running:
+            if not self.wake.wait(0.1):
+                continue
+            self.wake.clear()
+            with self.lock:
+                msg, self.pending = self.pending, None
+            if msg is None:
+                continue
+            try:
+                self.answer(msg)
+            except Exception as error:  # one bad state must not stop the controller
+                self.get_logger().error(f"planning failed for {msg.episode}/{msg.step}: {error!r}")
+
+    def answer(self, msg: RobotState) -> None:
+        key = (int(msg.episode), int(msg.step))
+        if msg.terminated or msg.truncated:
+            return  # the simulator resets by itself; no action is wanted
+        if key == self.answered_key:
+            self.publish(key, self.answered_action)  # the simulator is still waiting: repeat the answer
+            return
+        state = state_vector_from_msg(msg)
+        action_dim = len(msg.joint_names)
+        with self.lock:
+            learned, version, oracle = self.learned_model, self.weights_version, self.oracle
+            low = self.action_low if self.action_low is not None else -np.ones(action_dim)
+            high = self.action_high if self.action_high is not None else np.ones(action_dim)
+            fault_time, control_dt = self.fault_time, self.control_dt
+        if self.planner is None or self.planner.action_dim != action_dim:
+            self.planner = make_planner(
+                self.config.planner,
+                planner_config(
+                    self.config.planner, self.config.horizon, self.config.candidates, self.config.iterations
+                ),
+                low,
+                high,
+                seed=self.config.seed,
+                device=self.device,
+            )
+        if key[0] != self.current_episode:
+            self.planner.reset()
+            self.current_episode = key[0]
+        started = time.perf_counter()
+        use_random = self.states_answered < self.config.random_steps
+        if self.config.model == "oracle":
+            use_random = use_random or oracle is None
+        else:
+            use_random = use_random or learned is None
+        if use_random:
+            action = self.rng.uniform(low, high)
+            self.mode = "random"
+        else:
+            if self.config.model == "oracle":
+                sim_time = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+                objective = oracle.objective(state, sim_time if fault_time is not None else None)
+            else:
+                if self.reward is None or self.reward.robot != msg.robot:
+                    self.reward = make_task_reward(msg.robot, control_dt)
+                objective = build_objective(learned, self.reward, state, device=self.device)
+            result = self.planner.plan(objective)
+            action = result.action.detach().cpu().numpy().astype(float)
+            self.predicted_return = float(result.predicted_return)
+            self.mode = "mpc"
+            self.plan_ms.append(1000.0 * (time.perf_counter() - started))
+        action = np.clip(action, low, high)
+        self.used_version = version
+        self.answered_key, self.answered_action = key, [float(a) for a in action]
+        self.states_answered += 1
+        self.publish(key, self.answered_action)
+
+    def publish(self, key: tuple[int, int], action: list[float]) -> None:
+        msg = Action()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.episode, msg.step = key
+        msg.action = action
+        self.action_pub.publish(msg)
+
+    # --- diagnostics, shutdown ------------------------------------------------------------
+    def on_diagnostics_timer(self) -> None:
+        times = np.array(self.plan_ms) if self.plan_ms else np.array([math.nan])
+        values = {
+            "plan_ms_p50": float(np.percentile(times, 50)),
+            "plan_ms_p99": float(np.percentile(times, 99)),
+            "predicted_return": self.predicted_return,
+            "weights_version": self.used_version,
+            "mode": self.mode,
+            "planner": self.config.planner,
+            "model": self.config.model,
+            "states_answered": self.states_answered,
+        }
+        self.diagnostics_pub.publish(diagnostics(self, values))
+
+    def close(self) -> None:
+        self.running = False
+        self.wake.set()
+        self.thread.join(5.0)
+        if self.oracle is not None:
+            self.oracle.close()
+
+
+def main(args: list[str] | None = None) -> None:
+    spin_node(MPCNode, args)
