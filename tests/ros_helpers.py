@@ -80,3 +80,79 @@ def spin_until(node, condition: Callable[[], bool], timeout: float, executor=Non
         else:
             rclpy.spin_once(node, timeout_sec=0.05)
     return condition()
+
+
+def _make_probe_class():  # noqa: ANN202 (rclpy is imported only by tests that use it)
+    from diagnostic_msgs.msg import DiagnosticArray
+    from gn_interfaces.msg import Action, FaultStatus, ModelWeights, RobotState
+    from rclpy.node import Node
+    from rclpy.qos import qos_profile_sensor_data
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+
+    from gn_sim.ros_tools import ACTION_QOS, CLOCK_QOS, LATCHED_QOS, STATE_QOS
+
+    class Probe(Node):
+        """Subscribes to every topic of the stack, keeps what arrives, publishes actions, calls services."""
+
+        def __init__(self, name: str = "probe") -> None:
+            super().__init__(name)
+            self.states: list[RobotState] = []
+            self.descriptions: list[str] = []
+            self.faults: list[FaultStatus] = []
+            self.diagnostics: list[DiagnosticArray] = []
+            self.joint_states: list[JointState] = []
+            self.clocks: list[Clock] = []
+            self.weights: list[ModelWeights] = []
+            self.actions: list[Action] = []
+            self.create_subscription(RobotState, "gn_sim/state", self.states.append, STATE_QOS)
+            self.create_subscription(
+                String, "gn_sim/robot_description", lambda m: self.descriptions.append(m.data), LATCHED_QOS
+            )
+            self.create_subscription(FaultStatus, "gn_sim/faults", self.faults.append, LATCHED_QOS)
+            self.create_subscription(DiagnosticArray, "diagnostics", self.diagnostics.append, 10)
+            self.create_subscription(JointState, "joint_states", self.joint_states.append, qos_profile_sensor_data)
+            self.create_subscription(Clock, "clock", self.clocks.append, CLOCK_QOS)
+            self.create_subscription(ModelWeights, "gn_model/weights", self.weights.append, LATCHED_QOS)
+            self.create_subscription(Action, "gn_mpc/action", self.actions.append, ACTION_QOS)
+            self.action_pub = self.create_publisher(Action, "gn_mpc/action", ACTION_QOS)
+
+        def call(self, service_type, name: str, request, timeout: float = 10.0):  # noqa: ANN001, ANN201
+            client = self.create_client(service_type, name)
+            assert client.wait_for_service(timeout_sec=timeout), f"service {name} not available"
+            future = client.call_async(request)
+            assert spin_until(self, future.done, timeout), f"no response from {name}"
+            self.destroy_client(client)
+            return future.result()
+
+        def latest(self) -> RobotState:
+            return self.states[-1]
+
+        def act(self, action, state: RobotState | None = None) -> None:  # noqa: ANN001
+            state = state or self.latest()
+            self.action_pub.publish(Action(episode=state.episode, step=state.step, action=[float(a) for a in action]))
+
+        def step(self, action, timeout: float = 5.0) -> RobotState:  # noqa: ANN001
+            """Answer the latest state and wait for the next distinct one."""
+            current = self.latest()
+            self.act(action, current)
+            key = (current.episode, current.step)
+            assert spin_until(self, lambda: (self.latest().episode, self.latest().step) != key, timeout), "no step"
+            return self.latest()
+
+        def diagnostic_values(self, node_name: str) -> dict[str, str]:
+            """The newest diagnostics values published by the node called ``node_name``."""
+            for array in reversed(self.diagnostics):
+                for status in array.status:
+                    if status.hardware_id == node_name:
+                        return {kv.key: kv.value for kv in status.values}
+            return {}
+
+    return Probe
+
+
+def __getattr__(name: str):  # noqa: ANN202 (lazy: Probe needs rclpy)
+    if name == "Probe":
+        return _make_probe_class()
+    raise AttributeError(name)
