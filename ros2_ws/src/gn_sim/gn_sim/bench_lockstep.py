@@ -1,0 +1,86 @@
+"""Steps per second of ``sim_node`` in lockstep with an instant responder (a benchmark, needs ROS).
+
+Starts the installed ``sim_node`` as its own process, answers every state at once with a fixed
+action over real DDS, and reports the median rate over several windows as JSON on stdout.
+Run: ``scripts/bench_sim [--robot ant] [--steps 3000] [--windows 5]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import statistics
+import subprocess
+import sys
+import time
+
+import rclpy
+from gn_interfaces.msg import Action, RobotState
+from rclpy.node import Node
+
+from gn_sim.ros_tools import ACTION_QOS, STATE_QOS
+
+
+class Responder(Node):
+    def __init__(self, action_dim: int) -> None:
+        super().__init__("lockstep_responder")
+        self.publisher = self.create_publisher(Action, "gn_mpc/action", ACTION_QOS)
+        self.action = [0.3] * action_dim
+        self.answered: set[tuple[int, int]] = set()
+        self.stamps: list[float] = []
+        self.create_subscription(RobotState, "gn_sim/state", self.on_state, STATE_QOS)
+
+    def on_state(self, msg: RobotState) -> None:
+        key = (msg.episode, msg.step)
+        if key in self.answered or msg.terminated or msg.truncated:
+            return
+        self.answered.add(key)
+        self.stamps.append(time.perf_counter())
+        self.publisher.publish(Action(episode=msg.episode, step=msg.step, action=self.action))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--robot", default="half_cheetah", choices=("half_cheetah", "ant"))
+    parser.add_argument("--steps", type=int, default=3000, help="control steps to time (after 200 warm-up)")
+    parser.add_argument("--windows", type=int, default=5, help="the rate is the median over this many windows")
+    args = parser.parse_args()
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    executable = os.path.join(os.environ["GN_REPO"], "ros2_ws/install/gn_sim/lib/gn_sim/sim_node")
+    sim = subprocess.Popen(
+        [executable, "--ros-args", "-p", f"robot:={args.robot}"], stdout=subprocess.DEVNULL, start_new_session=True
+    )
+    rclpy.init()
+    responder = Responder(6 if args.robot == "half_cheetah" else 8)
+    try:
+        deadline = time.monotonic() + 120 + args.steps / 20
+        while len(responder.stamps) < 200 + args.steps and time.monotonic() < deadline:
+            rclpy.spin_once(responder, timeout_sec=0.1)
+            if len(responder.stamps) % 500 == 1:
+                print(f"  {len(responder.stamps)} steps", file=sys.stderr)
+    finally:
+        os.killpg(sim.pid, signal.SIGTERM)
+        sim.wait(10)
+    stamps = responder.stamps[200:]
+    size = max(1, len(stamps) // args.windows)
+    rates = [
+        (size - 1) / (stamps[i + size - 1] - stamps[i]) for i in range(0, len(stamps) - size + 1, size) if size > 1
+    ]
+    print(
+        json.dumps(
+            {
+                "robot": args.robot,
+                "steps": len(stamps),
+                "steps_per_second_median": statistics.median(rates),
+                "window_rates": [round(r, 1) for r in rates],
+            }
+        )
+    )
+    responder.destroy_node()
+    rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()
