@@ -2,6 +2,8 @@
 # Source me: `source scripts/env.sh`. Gives a shell with the ROS 2 Jazzy underlay (system
 # /opt/ros/jazzy, else the repo-local venv of wheels), the workspace overlay, and discovery
 # that never leaves this machine.
+# ROS setup files read unset variables: relax `set -u` while sourcing them, restore it after.
+case $- in *u*) _gn_nounset=1; set +u ;; *) _gn_nounset=0 ;; esac
 GN_REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 export GN_REPO
 GN_VENV="${GN_VENV:-$GN_REPO/.venv}"
@@ -39,3 +41,5 @@ if [ -z "${ROS_DOMAIN_ID:-}" ]; then
   export ROS_DOMAIN_ID
 fi
 export PYTHONUNBUFFERED=1
+if [ "$_gn_nounset" = 1 ]; then set -u; fi
+unset _gn_nounset

@@ -1,0 +1,151 @@
+"""The adaptation demo (``scripts/demo``): learn online, get crippled, recover; record and analyse.
+
+Half-cheetah by default: uniform random actions first (the paper's first iteration), the model
+node retraining its GN every ``--train-every`` transitions on the aggregated buffer, the MPC
+planning on the newest weights, and one joint crippled at ``--fault-at``. Everything is
+recorded to ``runs/<time>/bag`` (MCAP) and analysed into ``runs/<time>/analysis`` (summary.json
+and plots); ``runs/<time>/report.md`` puts the numbers and pictures on one page.
+
+The defaults finish in about 15 minutes on 2 cores; scale up with the flags, e.g.
+``scripts/demo --steps 40000 --fault-at 20000 --candidates 1000 --horizon 15``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+from gn_tools.paths import REPO, RUNS, timestamped
+from gn_tools.stack import run_stack
+
+DEFAULT_FAULT_JOINT = {"half_cheetah": "bthigh", "ant": "hip_1"}
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="scripts/demo", description=__doc__.splitlines()[0])
+    parser.add_argument("--robot", default="half_cheetah", choices=("half_cheetah", "ant"))
+    parser.add_argument("--architecture", default="gn", choices=("gn", "mlp"), help="learned model (default gn)")
+    parser.add_argument("--preset", default="", help="model preset ('' = the architecture's best)")
+    parser.add_argument("--planner", default="cem", choices=("random_shooting", "cem", "mppi"))
+    parser.add_argument("--model", default="learned", choices=("learned", "oracle"), help="what the MPC plans on")
+    parser.add_argument("--steps", type=int, default=6000, help="control steps of the whole run")
+    parser.add_argument("--random-steps", type=int, default=1000, help="uniform random actions first")
+    parser.add_argument("--fault-at", type=int, default=3500, help="global step of the crippling")
+    parser.add_argument("--joint", help="joint to cripple (default bthigh / hip_1)")
+    parser.add_argument("--strength", type=float, default=0.0, help="its strength after the fault (0: no torque)")
+    parser.add_argument("--schedule", type=Path, help="a fault schedule YAML instead of --fault-at/--joint")
+    parser.add_argument("--candidates", type=int, default=300, help="K sequences per CEM iteration")
+    parser.add_argument("--horizon", type=int, default=10, help="H planning steps")
+    parser.add_argument("--iterations", type=int, default=2, help="CEM/MPPI iterations per plan")
+    parser.add_argument("--train-every", type=int, default=1000, help="new transitions between retrainings")
+    parser.add_argument("--epochs", type=int, default=10, help="epochs per retraining")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--run-dir", type=Path, help="default runs/demo_<time>")
+    args = parser.parse_args(argv)
+    if not 0 < args.random_steps < args.steps:
+        parser.error("--random-steps must be between 0 and --steps")
+    if args.schedule is None and not 0 < args.fault_at < args.steps:
+        parser.error("--fault-at must be inside the run (0 < fault-at < steps)")
+    return args
+
+
+def write_schedule(args: argparse.Namespace, run_dir: Path) -> Path:
+    if args.schedule is not None:
+        return args.schedule.resolve()
+    joint = args.joint or DEFAULT_FAULT_JOINT[args.robot]
+    schedule = [
+        {
+            "at_step": args.fault_at,
+            "service": "cripple_joint",
+            "request": {"joint": joint, "strength": args.strength},
+            "note": f"{joint} to strength {args.strength:g}",
+        }
+    ]
+    path = run_dir / "schedule.yaml"
+    path.write_text(yaml.safe_dump(schedule, sort_keys=False))
+    return path
+
+
+def overrides(args: argparse.Namespace, run_dir: Path) -> list[str]:
+    return [
+        f"sim.robot:={args.robot}",
+        f"sim.seed:={args.seed}",
+        f"model.architecture:={args.architecture}",
+        f"model.preset:={args.preset}",
+        f"model.data_dir:={run_dir / 'model'}",
+        f"model.train_every:={args.train_every}",
+        f"model.epochs_per_update:={args.epochs}",
+        f"model.seed:={args.seed}",
+        f"mpc.planner:={args.planner}",
+        f"mpc.model:={args.model}",
+        f"mpc.candidates:={args.candidates}",
+        f"mpc.horizon:={args.horizon}",
+        f"mpc.iterations:={args.iterations}",
+        f"mpc.random_steps:={args.random_steps}",
+        f"mpc.seed:={args.seed}",
+    ]
+
+
+def write_report(run_dir: Path, args: argparse.Namespace, summary: dict, seconds: float) -> Path:
+    lines = [
+        f"# gn-adapt demo: {args.robot}, {args.architecture} model, {args.planner} planner",
+        "",
+        f"{summary.get('total_steps')} control steps in {seconds / 60:.1f} min; "
+        f"{args.random_steps} random steps first; faults: see below.",
+        "",
+        "| fault | at step | return before | lowest after | steps to 80 % |",
+        "|---|---|---|---|---|",
+    ]
+    for event in summary.get("faults", []):
+        recovered = event.get("steps_to_recover") if event.get("recovered") else event.get("status", "-")
+        lines.append(
+            f"| {'; '.join(event.get('changes', []))} | {event.get('global_step')} | "
+            f"{_fmt(event.get('pre_fault_return'))} | {_fmt(event.get('lowest_return_after'))} | {recovered} |"
+        )
+    lines += ["", *[f"![{Path(p).stem}](analysis/{Path(p).name})" for p in summary.get("plots", [])], ""]
+    path = run_dir / "report.md"
+    path.write_text("\n".join(lines))
+    return path
+
+
+def _fmt(value: object) -> str:
+    return f"{value:.1f}" if isinstance(value, (int, float)) else str(value if value is not None else "-")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    run_dir = (args.run_dir or timestamped(RUNS, "demo_")).resolve()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    schedule = write_schedule(args, run_dir)
+    print(f"[demo] run directory: {run_dir}", flush=True)
+    print(
+        f"[demo] {args.robot}: {args.steps} steps, {args.random_steps} random, {args.architecture} retrained every "
+        f"{args.train_every}, {args.planner} K={args.candidates} H={args.horizon}, faults from {schedule.name}",
+        flush=True,
+    )
+    started = time.monotonic()
+    result = run_stack(
+        REPO / "config" / "runs" / "demo.yaml",
+        run_dir,
+        schedule=schedule,
+        record=True,
+        total_steps=args.steps,
+        overrides=overrides(args, run_dir),
+    )
+    seconds = time.monotonic() - started
+    if not result.ok or result.summary is None:
+        print(f"[demo] FAILED: {result.outcome}; {result.analysis_error or ''} (logs in {run_dir})", file=sys.stderr)
+        return 1
+    report = write_report(run_dir, args, result.summary, seconds)
+    print(report.read_text().split("![")[0])
+    print(f"[demo] done in {seconds / 60:.1f} min. Report: {report}")
+    print(f"[demo] plots and summary.json: {run_dir / 'analysis'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
