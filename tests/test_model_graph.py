@@ -28,9 +28,7 @@ def counts_from_mjcf_text(xml: str) -> tuple[int, int]:
     return len(bodies_with_joints), len(motors)
 
 
-@pytest.mark.parametrize(
-    ("robot", "nodes", "edges", "state_dim"), [("half_cheetah", 7, 12, 103), ("ant", 9, 16, 133)]
-)
+@pytest.mark.parametrize(("robot", "nodes", "edges", "state_dim"), [("half_cheetah", 7, 12, 103), ("ant", 9, 16, 133)])
 def test_graph_sizes_from_the_mjcf(robot: str, nodes: int, edges: int, state_dim: int) -> None:
     xml = base_mjcf(robot)
     structure = GraphStructure.from_topology(topology_from_mjcf(xml))
@@ -71,7 +69,12 @@ def test_state_to_graph_has_the_paper_features(robot: str) -> None:
     for joint in range(joints):
         for edge, direction in ((joint, 1.0), (joints + joint, -1.0)):
             expected = torch.stack(
-                [action[:, joint], state[:, base + 2 * joint], state[:, base + 2 * joint + 1], torch.full((batch,), direction)],
+                [
+                    action[:, joint],
+                    state[:, base + 2 * joint],
+                    state[:, base + 2 * joint + 1],
+                    torch.full((batch,), direction),
+                ],
                 dim=-1,
             )
             assert torch.equal(graph.edges[:, edge], expected)

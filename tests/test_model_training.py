@@ -31,18 +31,18 @@ def normalised_mse(predicted: np.ndarray, true: np.ndarray, variance: np.ndarray
 
 
 def test_short_training_predicts_much_better_than_no_change(healthy: TransitionData) -> None:
-    """Threshold: the validation MSE must be below 0.6 x the MSE of predicting "no change".
+    """Threshold: the validation MSE must be below 0.5 x the MSE of predicting "no change".
 
     A model that learned nothing about the state and action can at best predict the mean
     change, which scores about 1.0 x the no-change error here (the mean change is almost 0).
-    Measured for this setup (8 epochs, ~10 s): 0.35 and 0.38 x for gn_best with seeds 0 and 1
-    (MLP: 0.13-0.15), so 0.6 x fails a model that learned much less than that, with room for
-    platform differences.
+    Measured for this setup (gn_best, 4 epochs, 2-5 s): 0.29 x with seed 0 and with seed 1
+    (the MLP preset: about 0.14 x after 8 epochs), so 0.5 x fails a model that learned much
+    less than that and leaves room for platform differences.
     """
     model = build_model("gn", "gn_best", TOPOLOGY, seed=0)
-    config = dataclasses.replace(preset("gn_best").train, epochs=8, seed=0)
+    config = dataclasses.replace(preset("gn_best").train, epochs=4, seed=0)
     result = Trainer(model, config).fit(healthy)
-    assert result.epochs == 8 and result.train_transitions + result.validation_transitions == len(healthy)
+    assert result.epochs == 4 and result.train_transitions + result.validation_transitions == len(healthy)
 
     _, validation = split_by_episode(healthy.episodes, config.validation_fraction, config.seed, healthy.steps)
     held_out = healthy.subset(validation)
@@ -51,7 +51,7 @@ def test_short_training_predicts_much_better_than_no_change(healthy: TransitionD
         predicted = model.predict_next(torch.as_tensor(held_out.states), torch.as_tensor(held_out.actions)).numpy()
     model_error = normalised_mse(predicted, held_out.next_states, variance)
     no_change_error = normalised_mse(held_out.states, held_out.next_states, variance)
-    assert model_error < 0.6 * no_change_error, (model_error, no_change_error)
+    assert model_error < 0.5 * no_change_error, (model_error, no_change_error)
     # The trainer's own validation metric measures the same thing (without quaternion rescaling).
     assert result.validation_mse == pytest.approx(model_error, rel=0.2)
 
@@ -135,7 +135,9 @@ def test_windows_only_join_consecutive_steps_of_one_episode() -> None:
     states = np.arange(8, dtype=float)[:, None].repeat(3, axis=1)
     next_states = states + 1
     next_states[3] = 99  # transition 3 does not end where transition 4 starts
-    data = TransitionData.from_arrays([0, 0, 0, 0, 0, 1, 1, 1], [0, 1, 2, 3, 4, 0, 1, 3], states, np.zeros((8, 1)), next_states)
+    data = TransitionData.from_arrays(
+        [0, 0, 0, 0, 0, 1, 1, 1], [0, 1, 2, 3, 4, 0, 1, 3], states, np.zeros((8, 1)), next_states
+    )
     assert data.windows(2).tolist() == [[0, 1], [1, 2], [2, 3], [5, 6]]
     assert data.windows(3).tolist() == [[0, 1, 2], [1, 2, 3]]
     assert sorted(data.windows(1).ravel().tolist()) == list(range(8))

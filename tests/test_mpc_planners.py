@@ -141,10 +141,11 @@ def test_seeded_generator_is_reproducible_and_leaves_the_global_rng_alone(name: 
     assert not torch.equal(a, c)
 
 
-def test_a_nan_return_never_wins() -> None:
+def test_a_nan_or_infinite_return_never_wins() -> None:
     def objective(actions: torch.Tensor) -> torch.Tensor:
         returns = -actions.square().sum(dim=(1, 2))
-        returns[::2] = float("nan")
+        returns[::3] = float("nan")
+        returns[1::3] = float("inf")  # a diverging model's "infinitely good" sequence
         return returns
 
     for name in PLANNERS:

@@ -183,16 +183,20 @@ def test_launch_command_reports_a_death(tmp_path: Path) -> None:
     assert not any(alive(p) for p in pids_in_logs(run_dir))
 
 
-def test_launch_command_errors_name_the_problem(tmp_path: Path) -> None:
-    launch = str(REPO / "scripts" / "launch")
+def test_launch_command_errors_name_the_problem(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from gn_tools.launcher import main
+
     bad = tmp_path / "bad.yaml"
     bad.write_text("nodes: [sim, planner]\n")
-    result = subprocess.run([launch, str(bad), "--dry-run"], capture_output=True, text=True, timeout=60)
-    assert result.returncode == 2 and "unknown node 'planner'; valid nodes: gn_sim (sim)" in result.stderr
+    assert main([str(bad), "--dry-run"]) == 2
+    assert "unknown node 'planner'; valid nodes: gn_sim (sim)" in capsys.readouterr().err
     bad.write_text("nodes: [sim]\nparms: {}\n")
-    result = subprocess.run([launch, str(bad), "--dry-run"], capture_output=True, text=True, timeout=60)
-    assert result.returncode == 2 and "unknown key(s) parms; valid keys: nodes, params" in result.stderr
-    result = subprocess.run(
-        [launch, "--nodes", "sim", "--dry-run", "horizon:=3"], capture_output=True, text=True, timeout=60
-    )
-    assert result.returncode == 2 and "parameter 'horizon' is in no started node's parameters" in result.stderr
+    assert main([str(bad), "--dry-run"]) == 2
+    assert "unknown key(s) parms; valid keys: nodes, params" in capsys.readouterr().err
+    assert main(["--nodes", "sim", "--dry-run", "horizon:=3"]) == 2
+    assert "parameter 'horizon' is in no started node's parameters" in capsys.readouterr().err
+    run_dir = tmp_path / "dry"
+    assert main(["--nodes", "sim", "--dry-run", "--run-dir", str(run_dir), "seed:=4"]) == 0
+    out = capsys.readouterr().err
+    assert "gn_sim: " in out and "--params-file" in out and "seed: 4" in out
+    assert not list(run_dir.glob("*.log"))  # nothing started

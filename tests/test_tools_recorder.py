@@ -25,7 +25,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.interfaces import QosDurability, QosReliability
 from std_msgs.msg import String
 
-from gn_tools.bagtypes import build_typestore, deserialize_cdr
+from gn_tools.bagtypes import build_typestore, deserialize_cdr, robot_state_fields
 
 N_STATES = 60
 N_CHATTER = 5
@@ -162,6 +162,10 @@ def test_recorder_records_what_was_published(tmp_path: Path) -> None:
         assert list(msg.joint_positions) == list(sent.joint_positions)
         assert msg.body_poses[1].position.x == sent.body_poses[1].position.x
         assert list(msg.applied_action) == list(sent.applied_action)
+        # the analysis' fast path reads the same five fields from Fast DDS's bytes
+        raw = by_topic["/gn_sim/state"][i][1]
+        assert robot_state_fields(raw) == (sent.episode, sent.step, sent.reward, sent.terminated, sent.truncated)
+    assert robot_state_fields(by_topic["/gn_sim/state"][5][1][:40]) is None  # cut short: no guess
     fault = deserialize_cdr(store, by_topic["/gn_sim/faults"][0][1], "gn_interfaces/msg/FaultStatus")
     assert list(fault.joint_strengths) == [0.0, 1.0] and fault.terrain_seed == 7
 

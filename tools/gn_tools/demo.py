@@ -19,6 +19,8 @@ from pathlib import Path
 
 import yaml
 
+from gn_tools.analysis import analyze
+from gn_tools.analysis import report as analysis_report
 from gn_tools.paths import REPO, RUNS, timestamped
 from gn_tools.stack import run_stack
 
@@ -44,6 +46,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--train-every", type=int, default=1000, help="new transitions between retrainings")
     parser.add_argument("--epochs", type=int, default=10, help="epochs per retraining")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--window", type=int, default=250, help="steps of the moving return window (scaled to a 1000-step episode)"
+    )
     parser.add_argument("--run-dir", type=Path, help="default runs/demo_<time>")
     args = parser.parse_args(argv)
     if not 0 < args.random_steps < args.steps:
@@ -135,12 +140,16 @@ def main(argv: list[str] | None = None) -> int:
         record=True,
         total_steps=args.steps,
         overrides=overrides(args, run_dir),
+        analyze=False,
     )
     seconds = time.monotonic() - started
-    if not result.ok or result.summary is None:
-        print(f"[demo] FAILED: {result.outcome}; {result.analysis_error or ''} (logs in {run_dir})", file=sys.stderr)
+    if not result.ok or result.bag is None:
+        print(f"[demo] FAILED: {result.outcome} (logs in {run_dir})", file=sys.stderr)
         return 1
-    report = write_report(run_dir, args, result.summary, seconds)
+    print(f"[demo] analysing {result.bag} (return window {args.window} steps)", flush=True)
+    summary = analyze(result.bag, run_dir / "analysis", window=args.window)
+    print(analysis_report(summary))
+    report = write_report(run_dir, args, summary, seconds)
     print(report.read_text().split("![")[0])
     print(f"[demo] done in {seconds / 60:.1f} min. Report: {report}")
     print(f"[demo] plots and summary.json: {run_dir / 'analysis'}")

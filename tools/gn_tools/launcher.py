@@ -197,7 +197,6 @@ class Launcher:
                 stdout=log,
                 stderr=subprocess.STDOUT,
                 env=env,
-                cwd=str(self.run_dir),
                 start_new_session=True,
                 preexec_fn=_die_with_parent,  # noqa: PLW1509 (no threads start processes here)
             )
@@ -216,6 +215,8 @@ class Launcher:
         spec = running.spec
         deadline = time.monotonic() + spec.ready_timeout
         while not Path(spec.ready_file).exists():  # type: ignore[arg-type]
+            if self._signal is not None:
+                return  # the caller sees `interrupted` and stops
             self._echo(running)
             if running.process.poll() is not None:
                 raise RuntimeError(self._death_report(running))
@@ -248,7 +249,9 @@ class Launcher:
         elapsed = time.monotonic() - running.started
         lines = tail(running.log_path)
         report = f"{running.spec.name} {describe_status(code)} after {elapsed:.1f} s"
-        return report + (f"; last lines of {running.log_path}:\n{lines}" if lines else f" (log {running.log_path} is empty)")
+        return report + (
+            f"; last lines of {running.log_path}:\n{lines}" if lines else f" (log {running.log_path} is empty)"
+        )
 
     def poll(self) -> Outcome | None:
         """Echo new output and report the first process that ended (or None)."""
@@ -265,6 +268,24 @@ class Launcher:
                 self.say(f"{spec.name} finished")
                 continue
             return Outcome("died", spec.name, code, self._death_report(running))
+        return None
+
+    def wait_for_files(self, paths: Iterable[Path], timeout: float, what: str) -> Outcome | None:
+        """Wait until every path exists, watching the processes; an Outcome if one died or a signal came.
+
+        RuntimeError after ``timeout`` seconds (``what`` says what was awaited).
+        """
+        paths = list(paths)
+        deadline = time.monotonic() + timeout
+        while not all(Path(p).exists() for p in paths):
+            if self._signal is not None:
+                return Outcome("signal", None, None, f"stopping on {signal.Signals(self._signal).name}")
+            outcome = self.poll()
+            if outcome is not None:
+                return outcome
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"timed out after {timeout:g} s waiting for {what}")
+            time.sleep(0.05)
         return None
 
     def _on_signal(self, signum: int, frame: Any) -> None:  # noqa: ARG002
@@ -385,8 +406,7 @@ def merged_node_params(config: RunConfig, overrides: Iterable[Override] = ()) ->
     for node in config.nodes:
         info = NODES[node]
         values: dict[str, Any] = {}
-        files = [] if node in config.executables else package_config_files(node)
-        for path in [*files, *config.params_files.get(node, ())]:
+        for path in [*package_config_files(node), *config.params_files.get(node, ())]:
             values.update(params_for_node(load_yaml(path), info.node_name, source=str(path)))
         values.update(config.params.get(node, {}))
         merged[node] = values
@@ -431,13 +451,15 @@ scripts/launch [RUN_CONFIG.yaml] [options] [[NODE.]name:=value ...]
 
 Starts the stack's nodes (default: sim, model, mpc) from the installed executables with their
 parameters (package config/*.yaml < RUN_CONFIG < name:=value), one log per node in the run
-directory, and stops them all on Ctrl-C, SIGTERM, or when one dies. With --steps, --schedule or
---record it is a whole run (gn_tools.stack.run_stack): recorder, fault runner, analysis.
+directory, and stops them all on Ctrl-C, SIGTERM, or when one dies (gn_tools.stack.run_stack).
+--record (or `record: true` in the run config) adds the recorder (run_dir/bag, analysed at the
+end: run_dir/analysis), --schedule a fault schedule, --steps N stops after N control steps.
 
 examples:
   scripts/launch --nodes sim                                  # only the simulator
   scripts/launch config/runs/half_cheetah.yaml sim.seed:=3 planner:=mppi
-  scripts/launch config/runs/demo.yaml --steps 30000 --schedule config/faults/cripple_bthigh.yaml --record
+  scripts/launch config/runs/half_cheetah.yaml --record --steps 30000 --schedule config/faults/cripple_bthigh.yaml
+  scripts/launch config/runs/demo.yaml --run-dir runs/demo  # the demo config sets steps, schedule, record
 """
 
 
@@ -460,7 +482,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-analyze", action="store_true", help="do not analyse the bag at the end")
     parser.add_argument("--echo", default="", help="comma-separated nodes whose output to show (default: none)")
     parser.add_argument("--dry-run", action="store_true", help="print the commands and parameters, start nothing")
-    args = parser.parse_args(argv)
+    args = parser.parse_intermixed_args(argv)
 
     from gn_tools.runconfig import RunConfigError, load_run_config, parse_run_config
 
@@ -482,23 +504,23 @@ def main(argv: list[str] | None = None) -> int:
             changes["schedule"] = args.schedule.resolve()
         if args.record_all:
             changes["record_all"] = True
-        whole_run = args.steps is not None or args.schedule is not None or bool(args.record) or args.record_all
         if args.record is not None:
             changes["record"] = args.record
-        elif not whole_run:
-            changes["record"] = False  # a plain launch records nothing unless asked
+        elif args.record_all:
+            changes["record"] = True
         config = config.with_changes(**changes)
         from gn_tools.stack import run_stack
 
         result = run_stack(
             config,
             run_dir=args.run_dir,
+            record=None,
             overrides=overrides,
             analyze=not args.no_analyze,
             echo=tuple(e for e in args.echo.split(",") if e),
             dry_run=args.dry_run,
         )
-    except (ParamsError, RunConfigError, FileNotFoundError, RuntimeError, ValueError) as error:
+    except (ParamsError, RunConfigError, OSError, RuntimeError, ValueError) as error:
         print(f"[launch] ERROR: {error}", file=sys.stderr)
         return 2
     return 0 if result.ok else 1

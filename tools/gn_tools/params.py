@@ -147,9 +147,7 @@ def parse_override(text: str) -> Override:
     return Override(node=node, name=target, value=parse_value(value))
 
 
-def apply_overrides(
-    params: Mapping[str, Mapping[str, Any]], overrides: list[Override]
-) -> dict[str, dict[str, Any]]:
+def apply_overrides(params: Mapping[str, Mapping[str, Any]], overrides: list[Override]) -> dict[str, dict[str, Any]]:
     """Apply overrides to per-node flat parameters (only the nodes in ``params`` are started).
 
     A bare ``name:=value`` sets ``name`` in every started node whose parameters already have it;

@@ -15,7 +15,7 @@ A run config is a YAML mapping (every key optional)::
     stop_timeout: 10.0              # seconds between SIGTERM and SIGKILL
     total_steps: null               # run_stack: stop after this many control steps
     schedule: null                  # run_stack: fault schedule file (relative: to this file)
-    record: true                    # run_stack: record a bag
+    record: false                   # record a bag of the contract's topics (run_dir/bag)
     record_all: false               # run_stack: also record topics outside the contract
 
 Merge order for one node's parameters: package defaults < ``params_files`` < ``params`` <
@@ -74,8 +74,8 @@ class RunConfig:
     """run_stack: stop when this many control steps have been taken (None: run until stopped)."""
     schedule: Path | None = None
     """run_stack: fault schedule YAML (:mod:`gn_tools.schedule`)."""
-    record: bool = True
-    """run_stack: record a bag of the contract's topics."""
+    record: bool = False
+    """Record a bag of the contract's topics (``<run_dir>/bag``)."""
     record_all: bool = False
     """run_stack: the recorder also records every other topic it discovers."""
     source: str = "<defaults>"
@@ -197,4 +197,8 @@ def parse_run_config(data: Any, source: str = "<run config>", base: Path | None 
 def load_run_config(path: Path | str) -> RunConfig:
     """Read and validate a run config YAML file."""
     path = Path(path)
-    return parse_run_config(load_yaml(path), source=str(path), base=path.resolve().parent)
+    try:
+        data = load_yaml(path)
+    except ParamsError as error:
+        raise RunConfigError(str(error)) from None
+    return parse_run_config(data, source=str(path), base=path.resolve().parent)

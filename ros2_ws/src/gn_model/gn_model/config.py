@@ -35,10 +35,16 @@ class FeatureConfig:
     """GN only: append a one-hot joint index [J] to both directed edges of every joint."""
     global_size: int = 10
     """Size of the input global vector, all zeros (paper: 10)."""
+    clip: float = 0.0
+    """With ``normalise``: clamp the standardised inputs to [-clip, clip] (0: no clamp). Bounds
+    what the network sees when a state leaves the training range, e.g. in a long open-loop
+    rollout of the planner, so that its predictions cannot run away."""
 
     def __post_init__(self) -> None:
         if self.global_size < 1:
             raise ValueError("global_size must be >= 1")
+        if self.clip < 0:
+            raise ValueError("clip must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -53,11 +59,19 @@ class GNConfig:
     """Output size of f_n."""
     global_latent: int = 64
     """Output size of f_g."""
+    global_hidden: tuple[int, ...] | None = None
+    """Hidden layer sizes of f_g only (None: ``hidden``). f_g runs once per graph, not per node
+    or edge, so a wide one costs little at planning time."""
     layer_norm: bool = False
-    """LayerNorm on the output of every f_e, f_n, f_g (helps Adam training of deeper GNs)."""
+    """LayerNorm on the output of every f_e, f_n, f_g."""
+    final_global: bool = True
+    """Give GNB2 its f_g too. Its output feeds nothing (the heads read nodes and edges only), so
+    it never gets a gradient and is not evaluated; True keeps Algorithm 1's block as written and
+    the paper's parameter count."""
 
     def __post_init__(self) -> None:
-        if any(size < 1 for size in self.hidden) or min(self.edge_latent, self.node_latent, self.global_latent) < 1:
+        sizes = (*self.hidden, *(self.global_hidden or ()), self.edge_latent, self.node_latent, self.global_latent)
+        if min(sizes) < 1:
             raise ValueError("GN layer sizes must be >= 1")
 
 
@@ -161,12 +175,12 @@ class ModelNodeConfig:
     """Directory of the transition buffer and the checkpoint; survives restarts."""
     train_every: int = 2000
     """New transitions between two retrainings."""
-    epochs_per_update: int = 20
-    """Epochs of every (re)training."""
-    batch_size: int = 256
-    """Training batch size."""
-    learning_rate: float = 1e-3
-    """Training learning rate."""
+    epochs_per_update: int = 30
+    """Epochs of every (re)training (gn_best's value)."""
+    batch_size: int = 64
+    """Training batch size (gn_best's value)."""
+    learning_rate: float = 2e-3
+    """Training learning rate (gn_best's value; peak of its cosine schedule)."""
     init_weights: str = ""
     """Checkpoint file to fine-tune from ('' : start from the data_dir checkpoint, else from scratch)."""
     seed: int = 0

@@ -36,8 +36,8 @@ class Graphs(NamedTuple):
     """[B, N, Fn] node features."""
     edges: torch.Tensor
     """[B, E, Fe] edge features."""
-    globals_: torch.Tensor
-    """[B, Fg] global features."""
+    globals_: torch.Tensor | None
+    """[B, Fg] global features (None in a block output whose globals were not computed)."""
     senders: torch.Tensor
     """[E] int64 sender node of each edge."""
     receivers: torch.Tensor
@@ -144,10 +144,12 @@ class GraphIndex:
 
 
 def split_state(state: torch.Tensor, num_nodes: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """``state [B, S]`` -> views ``nodes [B, N, 13]`` and ``joints [B, J, 2]`` (no copy)."""
+    """``state [B, S]`` -> ``nodes [B, N, 13]`` and ``joints [B, J, 2]`` (views if ``state`` is contiguous)."""
     split = NODE_FEATURES * num_nodes
     batch = state.shape[0]
-    return state[:, :split].view(batch, num_nodes, NODE_FEATURES), state[:, split:].view(batch, -1, JOINT_FEATURES)
+    return state[:, :split].reshape(batch, num_nodes, NODE_FEATURES), state[:, split:].reshape(
+        batch, -1, JOINT_FEATURES
+    )
 
 
 def joint_edge_inputs(state: torch.Tensor, action: torch.Tensor, index: GraphIndex) -> torch.Tensor:

@@ -14,6 +14,7 @@ The core is a :class:`gn_model.networks.GraphNetwork` (``gn``) or
 
 from __future__ import annotations
 
+import copy
 from typing import Any, NamedTuple
 
 import torch
@@ -48,7 +49,9 @@ class ForwardModel(nn.Module):
         """Free-form metadata saved with the model (dataset size, losses, version ...)."""
         device = torch.device(device)
         state_dim, action_dim = structure.state_dim, structure.action_dim
-        self.normaliser = Normaliser(state_dim, action_dim, enabled=config.features.normalise, device=device)
+        self.normaliser = Normaliser(
+            state_dim, action_dim, enabled=config.features.normalise, device=device, clip=config.features.clip
+        )
         if config.architecture == "gn":
             self.core: nn.Module = GraphNetwork(structure, config.features, config.gn, device)
         else:
@@ -88,13 +91,30 @@ class ForwardModel(nn.Module):
             return state
         num_nodes = self.structure.num_nodes
         split = NODE_FEATURES * num_nodes
-        nodes = state[:, :split].view(-1, num_nodes, NODE_FEATURES)
+        nodes = state[:, :split].reshape(-1, num_nodes, NODE_FEATURES)
         relative = nodes - nodes[:, :1] * self.relative_mask  # root x, y subtracted from every node's x, y
         return torch.cat((relative.reshape(state.shape[0], split), state[:, split:]), dim=-1)
 
+    def set_planning_dtype(self, dtype: torch.dtype | None) -> None:
+        """Evaluate the core in ``dtype`` (e.g. ``torch.bfloat16``) whenever no gradient is tracked.
+
+        Takes a copy of the current weights (call again after changing them); None goes back to
+        float32. Normalisation and the state update stay float32. Pays off where the hardware
+        has fast bfloat16 matrix units (CPUs with AMX, recent GPUs); check the accuracy with
+        ``scripts/bench_model`` first.
+        """
+        planning = None if dtype is None or dtype == torch.float32 else copy.deepcopy(self.core).to(dtype)
+        object.__setattr__(self, "_planning_core", planning)  # not a submodule: not saved, not trained
+
     def _core_delta(self, features: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         normaliser = self.normaliser
-        out = self.core(normaliser.normalise_features(features), normaliser.normalise_action(action))
+        features, action = normaliser.normalise_features(features), normaliser.normalise_action(action)
+        planning = self.__dict__.get("_planning_core")
+        if planning is not None and not torch.is_grad_enabled():
+            dtype = next(planning.parameters()).dtype
+            out = planning(features.to(dtype), action.to(dtype)).float()
+        else:
+            out = self.core(features, action)
         return normaliser.denormalise_delta(out)
 
     def predict_delta(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
@@ -178,6 +198,7 @@ class ForwardModel(nn.Module):
 def renormalise_quaternions(state: torch.Tensor, num_nodes: int) -> torch.Tensor:
     """Scale every node quaternion of ``state [B, S]`` to unit norm (in place without grad)."""
     split = NODE_FEATURES * num_nodes
+    state = state.contiguous()
     nodes = state[:, :split].view(state.shape[0], num_nodes, NODE_FEATURES)
     quaternions = nodes[..., QUATERNION]
     norm = quaternions.norm(dim=-1, keepdim=True).clamp_min(1e-8)

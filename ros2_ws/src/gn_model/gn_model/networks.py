@@ -4,13 +4,13 @@ The cores work in the model's input/target units (normalised or raw, see
 :class:`gn_model.normaliser.Normaliser`); :class:`gn_model.model.ForwardModel` does the rest.
 
 Speed (the MPC evaluates 15,000 graphs per action): every MLP's first layer is a
-:class:`torch.nn.Linear` on the concatenation of its inputs, but it is evaluated piecewise, one
-weight slice per input group, which is the same sum. That lets the edge function's sender and
-receiver terms be computed once per node and gathered per edge (N rows instead of E), the graph
-skip connection (concatenation of GNB1's output with the input graph) cost no copy, and static
-features (edge direction, one-hot ids: the same for every graph of the batch) be projected once
-per call instead of once per graph. :mod:`gn_model.reference` evaluates the same weights on the
-literal concatenations with Python loops; the tests check both agree.
+:class:`torch.nn.Linear` on the concatenation of its inputs (the order of Algorithm 1), but the
+GN block evaluates it piecewise, one weight slice per input, which is the same sum: f_e's sender
+and receiver terms are computed once per node (N rows) and added to the edges by one small GEMM
+with the graph's incidence matrix, the other terms are accumulated into the same buffer by
+in-place GEMMs, so no per-edge concatenation is built.
+:mod:`gn_model.reference` evaluates the same weights on the literal concatenations with Python
+loops over graphs, edges and nodes; the tests check that both agree.
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
-import torch.nn.functional as F
 from torch import nn
+from torch.nn import functional
 
 from gn_model.config import FeatureConfig, GNConfig, MLPConfig
 from gn_model.graph import EDGE_FEATURES, GraphIndex, Graphs, GraphStructure, deltas_to_state_delta, split_state
@@ -44,149 +44,163 @@ class GroupMLP(nn.Module):
         """Everything after the first affine map; ``first_pre`` may be modified in place."""
         x = first_pre
         for layer in self.rest:
-            x = F.linear(torch.relu_(x) if not torch.is_grad_enabled() else torch.relu(x), layer.weight, layer.bias)
+            x = functional.linear(
+                torch.relu_(x) if not torch.is_grad_enabled() else torch.relu(x), layer.weight, layer.bias
+            )
         return self.norm(x) if self.norm is not None else x
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.tail(self.first(x))
+
+    @property
+    def out_features(self) -> int:
+        return self.rest[-1].out_features if len(self.rest) else self.first.out_features
 
     def weight_columns(self, start: int, stop: int) -> torch.Tensor:
         """First-layer weight slice ``[H, stop - start]`` for input columns ``start:stop``."""
         return self.first.weight[:, start:stop]
 
 
-def _add(total: torch.Tensor | None, term: torch.Tensor) -> torch.Tensor:
-    """``total + term`` with broadcasting (in place when shapes allow and no grad is tracked)."""
-    if total is None:
-        return term
-    if not torch.is_grad_enabled() and total.shape == torch.broadcast_shapes(total.shape, term.shape):
-        return total.add_(term)
-    return total + term
+def incidence(senders: torch.Tensor, receivers: torch.Tensor, num_nodes: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The fixed graph as matrices: ``gather [E, 2N + 1]`` = [one-hot sender | one-hot receiver |
+    1] and ``scatter [N, E]`` = one-hot receiver, transposed (float, on the indices' device)."""
+    num_edges = senders.shape[0]
+    gather = torch.zeros(num_edges, 2 * num_nodes + 1, device=senders.device)
+    rows = torch.arange(num_edges, device=senders.device)
+    gather[rows, senders] = 1.0
+    gather[rows, num_nodes + receivers] = 1.0
+    gather[:, 2 * num_nodes] = 1.0
+    scatter = torch.zeros(num_nodes, num_edges, device=senders.device)
+    scatter[receivers, rows] = 1.0
+    return gather, scatter
 
 
 class GNBlock(nn.Module):
-    """One GN block (Algorithm 1, Battaglia et al. 2018 full block without attention).
+    """One GN block (Algorithm 1; Battaglia et al. 2018's full block) on a dense batch of graphs.
 
-    Inputs are lists of feature groups whose concatenation (in list order) is the graph's
-    feature vector: node groups ``[B, N, F]`` or static ``[N, F]``, edge groups ``[B, E, F]`` or
-    static ``[E, F]``, global groups ``[B, F]``. Steps::
+    For input graph ``(g [B, Fg], n [B, N, Fn], e [B, E, Fe], senders [E], receivers [E])``::
 
         e*_j = f_e(g, n_{s_j}, n_{r_j}, e_j)          for every edge
-        ê_i  = sum_{j: r_j = i} e*_j                   for every node (0 if none)
+        ê_i  = sum_{j: r_j = i} e*_j                   for every node (0 if it receives none)
         n*_i = f_n(g, n_i, ê_i)                        for every node
         g*   = f_g(g, sum_i n*_i, sum_j e*_j)
 
-    Output: ``nodes [B, N, node_latent]``, ``edges [B, E, edge_latent]``, ``globals [B,
-    global_latent]`` (None when ``need_globals`` is False: the last block's g* feeds nothing).
+    Output graph: nodes ``[B, N, node_latent]``, edges ``[B, E, edge_latent]``, globals ``[B,
+    global_latent]`` (None when ``need_globals`` is False or the block has no f_g). Each f is a
+    :class:`GroupMLP` whose first layer takes the concatenation in the order written above.
+
+    :meth:`forward_node_major` is the fast path (graph-major layout ``[N, B, F]``, ``[E, B, F]``):
+    f_e's first layer is evaluated piecewise, W_s n and W_r n once per node and W_g g + b once
+    per graph, and one small GEMM with the ``gather`` incidence matrix adds the right sender and
+    receiver rows to every edge; the sum over incoming edges is one GEMM with ``scatter``.
     """
 
     def __init__(
-        self, node_sizes: Sequence[int], edge_sizes: Sequence[int], global_sizes: Sequence[int], config: GNConfig
+        self, node_size: int, edge_size: int, global_size: int, config: GNConfig, with_global: bool = True
     ) -> None:
         super().__init__()
-        self.node_sizes, self.edge_sizes, self.global_sizes = tuple(node_sizes), tuple(edge_sizes), tuple(global_sizes)
-        node_in, edge_in, global_in = sum(node_sizes), sum(edge_sizes), sum(global_sizes)
-        self.edge_mlp = GroupMLP(global_in + 2 * node_in + edge_in, config.hidden, config.edge_latent, config.layer_norm)
-        self.node_mlp = GroupMLP(global_in + node_in + config.edge_latent, config.hidden, config.node_latent, config.layer_norm)
-        self.global_mlp = GroupMLP(
-            global_in + config.node_latent + config.edge_latent, config.hidden, config.global_latent, config.layer_norm
+        self.node_size, self.edge_size, self.global_size = node_size, edge_size, global_size
+        self.edge_mlp = GroupMLP(
+            global_size + 2 * node_size + edge_size, config.hidden, config.edge_latent, config.layer_norm
+        )
+        self.node_mlp = GroupMLP(
+            global_size + node_size + config.edge_latent, config.hidden, config.node_latent, config.layer_norm
+        )
+        self.global_mlp = (
+            GroupMLP(
+                global_size + config.node_latent + config.edge_latent,
+                config.hidden if config.global_hidden is None else config.global_hidden,
+                config.global_latent,
+                config.layer_norm,
+            )
+            if with_global
+            else None
         )
 
-    def forward(
+    def forward(self, graph: Graphs, need_globals: bool = True) -> Graphs:
+        """Batch-major API (``Graphs`` of ``[B, N, F]`` / ``[B, E, F]``)."""
+        gather, scatter = incidence(graph.senders, graph.receivers, graph.nodes.shape[1])
+        nodes, edges, globals_ = self.forward_node_major(
+            graph.nodes.transpose(0, 1).contiguous(),
+            graph.edges.transpose(0, 1).contiguous(),
+            graph.globals_,
+            gather.to(graph.nodes.dtype),
+            scatter.to(graph.nodes.dtype),
+            need_globals,
+        )
+        return Graphs(nodes.transpose(0, 1), edges.transpose(0, 1), globals_, graph.senders, graph.receivers)
+
+    def forward_node_major(
         self,
-        nodes: Sequence[torch.Tensor],
-        edges: Sequence[torch.Tensor],
-        globals_: Sequence[torch.Tensor],
-        senders: torch.Tensor,
-        receivers: torch.Tensor,
+        nodes: torch.Tensor,
+        edges: torch.Tensor,
+        globals_: torch.Tensor,
+        gather: torch.Tensor,
+        scatter: torch.Tensor,
         need_globals: bool = True,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        batch = globals_[0].shape[0]
-        num_nodes = next(n.shape[-2] for n in nodes)
-        global_in, node_in = sum(self.global_sizes), sum(self.node_sizes)
+        """``nodes [N, B, Fn]``, ``edges [E, B, Fe]`` (contiguous), ``globals_ [B, Fg]``, incidence
+        matrices from :func:`incidence` -> ``nodes [N, B, Ln]``, ``edges [E, B, Le]``, globals."""
+        num_nodes, batch, _ = nodes.shape
+        num_edges = edges.shape[0]
+        fg, fn = self.global_size, self.node_size
+        nodes_2d = nodes.view(num_nodes * batch, -1)
 
-        # f_e first layer: W_g g + W_s n_s + W_r n_r + W_e e + b, with W_s/W_r applied per node.
-        hidden = self.edge_mlp.first.out_features
-        global_term = _project_groups(globals_, self.edge_mlp, 0)  # [B, H]
-        node_pair: torch.Tensor | None = None  # [B or 1, N, 2H]: sender half, receiver half
-        offset = global_in
-        for group in nodes:
-            size = group.shape[-1]
-            weight = torch.cat(
+        # f_e first layer: rows [W_s n_i (N) | W_r n_i (N) | W_g g + b (1)], then per edge
+        # W_e e_j + the sender row + the receiver row + the global row (one GEMM with `gather`).
+        mlp = self.edge_mlp
+        hidden = mlp.first.out_features
+        sender_weight, receiver_weight = mlp.weight_columns(fg, fg + fn), mlp.weight_columns(fg + fn, fg + 2 * fn)
+        global_weight = mlp.weight_columns(0, fg)
+        if torch.is_grad_enabled():
+            terms = torch.cat(
                 (
-                    self.edge_mlp.weight_columns(offset, offset + size),
-                    self.edge_mlp.weight_columns(offset + node_in, offset + node_in + size),
+                    functional.linear(nodes_2d, sender_weight),
+                    functional.linear(nodes_2d, receiver_weight),
+                    functional.linear(globals_, global_weight, mlp.first.bias),
                 )
             )
-            node_pair = _add(node_pair, F.linear(group, weight))
-            offset += size
-        assert node_pair is not None
-        if node_pair.dim() == 2:
-            node_pair = node_pair.unsqueeze(0)
-        pre = node_pair[..., :hidden].index_select(-2, senders)
-        pre = _add(pre, node_pair[..., hidden:].index_select(-2, receivers))
-        offset = global_in + 2 * node_in
-        static_edges: torch.Tensor | None = None
-        for group in edges:
-            size = group.shape[-1]
-            term = F.linear(group, self.edge_mlp.weight_columns(offset, offset + size))
-            if group.dim() == 2:
-                static_edges = _add(static_edges, term)
-            else:
-                pre = _add(pre, term)
-            offset += size
-        static_edges = self.edge_mlp.first.bias if static_edges is None else static_edges + self.edge_mlp.first.bias
-        pre = _add(pre, static_edges)
-        pre = _add(pre, global_term.unsqueeze(1))
-        if pre.shape[0] != batch:
-            pre = pre.expand(batch, -1, -1).contiguous()
-        edges_out = self.edge_mlp.tail(pre)  # [B, E, Le]
+        else:  # the same rows, written in place
+            terms = nodes.new_empty((2 * num_nodes + 1) * batch, hidden)
+            rows = num_nodes * batch
+            torch.mm(nodes_2d, sender_weight.t(), out=terms[:rows])
+            torch.mm(nodes_2d, receiver_weight.t(), out=terms[rows : 2 * rows])
+            torch.addmm(mlp.first.bias, globals_, global_weight.t(), out=terms[2 * rows :])
+        edge_weight = mlp.weight_columns(fg + 2 * fn, mlp.first.in_features)
+        pre = torch.mm(edges.view(num_edges * batch, -1), edge_weight.t())  # [E B, H]
+        pre.view(num_edges, batch * hidden).addmm_(gather, terms.view(2 * num_nodes + 1, batch * hidden))
+        edges_out = mlp.tail(pre).view(num_edges, batch, -1)  # [E, B, Le]
 
-        # Sum of incoming edges per receiver (zeros for a node that receives none).
-        incoming = edges_out.new_zeros(batch, num_nodes, edges_out.shape[-1]).index_add_(1, receivers, edges_out)
+        # Sum of incoming edges per receiver (0 for a node that receives none).
+        latent_e = edges_out.shape[-1]
+        incoming = torch.mm(scatter, edges_out.view(num_edges, batch * latent_e)).view(num_nodes * batch, latent_e)
 
-        # f_n first layer: W_g g + W_n n + W_a ê + b.
-        pre_nodes = _project_groups(globals_, self.node_mlp, 0).unsqueeze(1) + self.node_mlp.first.bias
-        offset = global_in
-        for group in nodes:
-            size = group.shape[-1]
-            pre_nodes = _add(pre_nodes, F.linear(group, self.node_mlp.weight_columns(offset, offset + size)))
-            offset += size
-        pre_nodes = _add(pre_nodes, F.linear(incoming, self.node_mlp.weight_columns(offset, offset + incoming.shape[-1])))
-        if pre_nodes.shape[0] != batch or pre_nodes.shape[1] != num_nodes:
-            pre_nodes = pre_nodes.expand(batch, num_nodes, -1).contiguous()
-        nodes_out = self.node_mlp.tail(pre_nodes)  # [B, N, Ln]
+        # f_n first layer: W_n n + W_a ê (two GEMMs into one buffer) + (W_g g + b) per graph.
+        mlp = self.node_mlp
+        pre = torch.mm(nodes_2d, mlp.weight_columns(fg, fg + fn).t())  # [N B, H]
+        pre.addmm_(incoming, mlp.weight_columns(fg + fn, fg + fn + latent_e).t())
+        pre = pre.view(num_nodes, batch, -1)
+        pre += functional.linear(globals_, mlp.weight_columns(0, fg), mlp.first.bias)  # broadcast over N
+        nodes_out = mlp.tail(pre)  # [N, B, Ln]
 
-        if not need_globals:
-            return nodes_out, edges_out, None
-        # f_g(g, sum of nodes, sum of edges).
-        pre_global = _project_groups(globals_, self.global_mlp, 0) + self.global_mlp.first.bias
-        offset = global_in
-        for summed in (nodes_out.sum(dim=1), edges_out.sum(dim=1)):
-            pre_global = pre_global + F.linear(summed, self.global_mlp.weight_columns(offset, offset + summed.shape[-1]))
-            offset += summed.shape[-1]
-        return nodes_out, edges_out, self.global_mlp.tail(pre_global)
-
-
-def _project_groups(groups: Sequence[torch.Tensor], mlp: GroupMLP, offset: int) -> torch.Tensor:
-    """Sum of the first-layer terms of consecutive input groups starting at column ``offset``."""
-    total: torch.Tensor | None = None
-    for group in groups:
-        size = group.shape[-1]
-        total = _add(total, F.linear(group, mlp.weight_columns(offset, offset + size)))
-        offset += size
-    assert total is not None
-    return total
+        new_globals = None
+        if need_globals and self.global_mlp is not None:  # f_g(g, sum of nodes, sum of edges): B rows
+            summed = torch.cat((globals_, nodes_out.sum(dim=0), edges_out.sum(dim=0)), dim=-1)
+            new_globals = self.global_mlp(summed)
+        return nodes_out, edges_out, new_globals
 
 
 class GraphNetwork(nn.Module):
-    """Section 3.1 / Figure 2c: GNB1, concat(G', G), GNB2, linear heads per node and per edge.
+    """Section 3.1 / Figure 2c: GNB1, G' = concat(GNB1(G), G), GNB2, linear heads.
 
     ``forward(features [B, S], action [B, A]) -> delta [B, S]`` in the model's (normalised or
-    raw) units. Node head: ``[node_latent] -> [13]`` per node. Joint head: the delta ``[2]`` of
-    joint j (its angle and velocity) is one linear layer ``[edge_latent] -> [2]`` applied to the
-    sum of the output features of its two directed edges (j and J + j), so both directions
-    contribute symmetrically.
+    raw) units. Input graph G: nodes = the state's node blocks ``[B, N, 13]`` (+ one-hot node id
+    ``[N]`` if configured), edges = (action, joint angle, joint velocity, direction) ``[B, E,
+    4]`` (+ one-hot joint id ``[J]``), globals = zeros ``[B, global_size]``. Heads: node head
+    ``[node_latent] -> [13]`` per node; the delta ``[2]`` of joint j (angle, velocity) is one
+    linear layer ``[edge_latent] -> [2]`` applied to the sum of the output features of its two
+    directed edges (j and J + j), so both directions contribute symmetrically. Internally the
+    graphs are laid out graph-major (``[N, B, F]``), see :meth:`GNBlock.forward_node_major`.
     """
 
     def __init__(
@@ -196,62 +210,73 @@ class GraphNetwork(nn.Module):
         self.structure = structure
         self.global_size = features.global_size
         index = GraphIndex(structure, device)
+        num_nodes, num_joints = structure.num_nodes, structure.num_joints
         self.register_buffer("senders", index.senders)
         self.register_buffer("receivers", index.receivers)
         self.register_buffer("edge_joints", index.edge_joints)
-        # Static features (same for every graph): direction [E, 1], optional one-hot ids.
-        self.register_buffer("edge_direction", index.edge_directions.view(-1, 1).clone())
-        num_nodes, num_joints = structure.num_nodes, structure.num_joints
-        self.register_buffer(
-            "node_onehot", torch.eye(num_nodes, device=index.device) if features.node_ids else torch.zeros(num_nodes, 0)
-        )
-        joint_onehot = torch.eye(num_joints, device=index.device).index_select(0, index.edge_joints)
-        self.register_buffer("edge_onehot", joint_onehot if features.joint_ids else torch.zeros(2 * num_joints, 0))
-        node_sizes = [NODE_FEATURES] + ([num_nodes] if features.node_ids else [])
-        edge_sizes = [EDGE_FEATURES - 1, 1] + ([num_joints] if features.joint_ids else [])
-        global_sizes = [features.global_size]
-        self.block1 = GNBlock(node_sizes, edge_sizes, global_sizes, config)
+        gather, scatter = incidence(index.senders, index.receivers, num_nodes)
+        self.register_buffer("gather", gather)
+        self.register_buffer("scatter", scatter)
+        # Static features, the same for every graph: [N, Fs] and [E, Fs].
+        node_static = torch.eye(num_nodes) if features.node_ids else torch.zeros(num_nodes, 0)
+        edge_static = index.edge_directions.cpu().view(-1, 1)
+        if features.joint_ids:
+            edge_static = torch.cat(
+                (edge_static, torch.eye(num_joints).index_select(0, index.edge_joints.cpu())), dim=1
+            )
+        self.register_buffer("node_static", node_static.to(index.device))
+        self.register_buffer("edge_static", edge_static.to(index.device))
+        node_size = NODE_FEATURES + node_static.shape[1]
+        edge_size = EDGE_FEATURES - 1 + edge_static.shape[1]
+        self.block1 = GNBlock(node_size, edge_size, features.global_size, config)
         self.block2 = GNBlock(
-            [config.node_latent, *node_sizes], [config.edge_latent, *edge_sizes], [config.global_latent, *global_sizes], config
+            config.node_latent + node_size,
+            config.edge_latent + edge_size,
+            config.global_latent + features.global_size,
+            config,
+            with_global=config.final_global,
         )
         self.node_head = nn.Linear(config.node_latent, NODE_FEATURES)
         self.joint_head = nn.Linear(config.edge_latent, JOINT_FEATURES)
         self.to(device)
 
-    def input_groups(
-        self, features: torch.Tensor, action: torch.Tensor
-    ) -> tuple[list[torch.Tensor], list[torch.Tensor], list[torch.Tensor]]:
-        """Feature groups of the input graph G: nodes, edges, globals (static groups unbatched)."""
+    def _inputs(self, features: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Input graph G graph-major: nodes ``[N, B, Fn]``, edges ``[E, B, Fe]``, globals ``[B, Fg]``."""
+        batch = features.shape[0]
         nodes, joints = split_state(features, self.structure.num_nodes)
-        per_edge = torch.cat((action.unsqueeze(-1), joints), dim=-1).index_select(1, self.edge_joints)  # [B, E, 3]
-        node_groups = [nodes] + ([self.node_onehot] if self.node_onehot.shape[1] else [])
-        edge_groups = [per_edge, self.edge_direction] + ([self.edge_onehot] if self.edge_onehot.shape[1] else [])
-        global_groups = [features.new_zeros(features.shape[0], self.global_size)]
-        return node_groups, edge_groups, global_groups
+        nodes = nodes.transpose(0, 1)
+        if self.node_static.shape[1]:
+            nodes = torch.cat((nodes, self.node_static.unsqueeze(1).expand(-1, batch, -1)), dim=-1)
+        per_joint = torch.cat((action.unsqueeze(-1), joints), dim=-1).transpose(0, 1)  # [J, B, 3]
+        per_edge = per_joint.index_select(0, self.edge_joints)  # [E, B, 3]
+        edges = torch.cat((per_edge, self.edge_static.unsqueeze(1).expand(-1, batch, -1)), dim=-1)
+        return nodes.contiguous(), edges, features.new_zeros(batch, self.global_size)
 
     def input_graph(self, features: torch.Tensor, action: torch.Tensor) -> Graphs:
-        """The input graph G with every group concatenated (static ones broadcast): for tests."""
-        node_groups, edge_groups, global_groups = self.input_groups(features, action)
-        batch = features.shape[0]
-        nodes = torch.cat([g.expand(batch, -1, -1) if g.dim() == 2 else g for g in node_groups], dim=-1)
-        edges = torch.cat([g.expand(batch, -1, -1) if g.dim() == 2 else g for g in edge_groups], dim=-1)
-        return Graphs(nodes, edges, torch.cat(global_groups, dim=-1), self.senders, self.receivers)
+        """The input graph G of ``features [B, S]`` and ``action [B, A]`` (model units), batch-major."""
+        nodes, edges, globals_ = self._inputs(features, action)
+        return Graphs(nodes.transpose(0, 1), edges.transpose(0, 1), globals_, self.senders, self.receivers)
 
     def forward(self, features: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        node_groups, edge_groups, global_groups = self.input_groups(features, action)
-        nodes1, edges1, globals1 = self.block1(node_groups, edge_groups, global_groups, self.senders, self.receivers)
+        nodes, edges, globals_ = self._inputs(features, action)
+        gather, scatter = self.gather, self.scatter
+        nodes1, edges1, globals1 = self.block1.forward_node_major(nodes, edges, globals_, gather, scatter)
         assert globals1 is not None
-        nodes2, edges2, _ = self.block2(
-            [nodes1, *node_groups],
-            [edges1, *edge_groups],
-            [globals1, *global_groups],
-            self.senders,
-            self.receivers,
+        nodes2, edges2, _ = self.block2.forward_node_major(
+            torch.cat((nodes1, nodes), dim=-1),
+            torch.cat((edges1, edges), dim=-1),
+            torch.cat((globals1, globals_), dim=-1),
+            gather,
+            scatter,
             need_globals=False,
         )
+        return self.heads(nodes2, edges2)
+
+    def heads(self, nodes: torch.Tensor, edges: torch.Tensor) -> torch.Tensor:
+        """GNB2's ``nodes [N, B, Ln]``, ``edges [E, B, Le]`` (graph-major) -> delta ``[B, S]``."""
         num_joints = self.structure.num_joints
-        node_deltas = self.node_head(nodes2)  # [B, N, 13]
-        joint_deltas = self.joint_head(edges2[:, :num_joints] + edges2[:, num_joints:])  # [B, J, 2]
+        node_deltas = self.node_head(nodes).transpose(0, 1)  # [B, N, 13]
+        joint_deltas = self.joint_head(edges[:num_joints] + edges[num_joints:]).transpose(0, 1)  # [B, J, 2]
         return deltas_to_state_delta(node_deltas, joint_deltas)
 
 

@@ -19,9 +19,12 @@ MIN_STD = 1e-6
 class Normaliser(nn.Module):
     """Mean/std of input features ``[S]``, actions ``[A]`` and state deltas ``[S]`` (buffers)."""
 
-    def __init__(self, state_dim: int, action_dim: int, enabled: bool, device: torch.device | str = "cpu") -> None:
+    def __init__(
+        self, state_dim: int, action_dim: int, enabled: bool, device: torch.device | str = "cpu", clip: float = 0.0
+    ) -> None:
         super().__init__()
         self.enabled = enabled
+        self.clip = clip
         for name, size in (("feature", state_dim), ("action", action_dim), ("delta", state_dim)):
             self.register_buffer(f"{name}_mean", torch.zeros(size, device=device))
             # std used for scaling (1 for constant dimensions); informative: 1 where it varies.
@@ -30,7 +33,9 @@ class Normaliser(nn.Module):
         self.register_buffer("fitted", torch.zeros((), dtype=torch.bool, device=device))
 
     @torch.no_grad()
-    def fit(self, features: np.ndarray | torch.Tensor, actions: np.ndarray | torch.Tensor, deltas: np.ndarray | torch.Tensor) -> None:
+    def fit(
+        self, features: np.ndarray | torch.Tensor, actions: np.ndarray | torch.Tensor, deltas: np.ndarray | torch.Tensor
+    ) -> None:
         """Fit on ``features [T, S]`` (the model's input features), ``actions [T, A]``, ``deltas [T, S]``."""
         for name, values in (("feature", features), ("action", actions), ("delta", deltas)):
             data = torch.as_tensor(np.asarray(values) if not isinstance(values, torch.Tensor) else values)
@@ -44,17 +49,37 @@ class Normaliser(nn.Module):
             getattr(self, f"{name}_informative").copy_(informative)
         self.fitted.fill_(True)
 
+    @property
+    def delta_output_scale(self) -> torch.Tensor:
+        """``[S]`` delta std for varying dimensions, 0 for constant ones."""
+        return self.delta_std * self.delta_informative
+
     def normalise_features(self, features: torch.Tensor) -> torch.Tensor:
-        """``[B, S]`` SI -> model units (identity when disabled)."""
-        return (features - self.feature_mean) / self.feature_std if self.enabled else features
+        """``[B, S]`` SI -> model units (identity when disabled), clamped to +-clip if clip > 0."""
+        if not self.enabled:
+            return features
+        return self._clamp((features - self.feature_mean) / self.feature_std)
 
     def normalise_action(self, action: torch.Tensor) -> torch.Tensor:
-        """``[B, A]`` -> model units (identity when disabled)."""
-        return (action - self.action_mean) / self.action_std if self.enabled else action
+        """``[B, A]`` -> model units (identity when disabled), clamped to +-clip if clip > 0."""
+        if not self.enabled:
+            return action
+        return self._clamp((action - self.action_mean) / self.action_std)
+
+    def _clamp(self, normalised: torch.Tensor) -> torch.Tensor:
+        if self.clip <= 0:
+            return normalised
+        if torch.is_grad_enabled():
+            return normalised.clamp(-self.clip, self.clip)
+        return normalised.clamp_(-self.clip, self.clip)
 
     def denormalise_delta(self, delta: torch.Tensor) -> torch.Tensor:
-        """Model output ``[B, S]`` -> state delta in SI units (identity when disabled)."""
-        return torch.addcmul(self.delta_mean, delta, self.delta_std) if self.enabled else delta
+        """Model output ``[B, S]`` -> state delta in SI units (identity when disabled).
+
+        A dimension that never changed in the fitting data (zero weight in the normalised loss,
+        so its raw output is untrained) is given its fitted mean change instead of the output.
+        """
+        return torch.addcmul(self.delta_mean, delta, self.delta_output_scale) if self.enabled else delta
 
     def delta_error_scale(self) -> torch.Tensor:
         """``[S]`` 1/std of informative delta dimensions, 0 for constant ones (loss weights)."""

@@ -78,7 +78,7 @@ def build_objective(
             returns = torch.empty(batch, dtype=config.dtype, device=start.device)
             for first in range(0, batch, config.chunk_size):
                 last = min(first + config.chunk_size, batch)
-                current = start.expand(last - first, -1)
+                current = start.expand(last - first, -1).contiguous()  # a model may work in place on its input
                 total = torch.zeros(last - first, dtype=config.dtype, device=start.device)
                 alive = torch.ones(last - first, dtype=torch.bool, device=start.device)
                 for t in range(horizon):

@@ -68,7 +68,7 @@ class MPPIConfig:
     """Softmax temperature of the weights ``exp((R - max R) / (temperature * spread))``, with ``spread`` the std
     of the upper half of the candidates' returns (robust to diverging or terminated candidates): relative, so
     it needs no retuning across robots and reward scales."""
-    noise_std: float = 0.5
+    noise_std: float = 0.3
     """Marginal std of the action noise, in half-widths of the action range."""
     smoothing: float = 0.5
     """AR(1) coefficient of the noise along the horizon, ``e_t = c e_{t-1} + sqrt(1 - c^2) w_t``, in [0, 1)."""
@@ -167,13 +167,12 @@ class Planner(ABC):
         """Warm start of the next plan: drop the first step, fill the last with the middle of the range."""
         self._warm_start = torch.cat([plan[1:], self.mid.unsqueeze(0)], dim=0)
 
-    @staticmethod
-    def _evaluate(objective: Objective, candidates: torch.Tensor) -> torch.Tensor:
-        returns = objective(candidates).to(torch.float32).reshape(-1)
+    def _evaluate(self, objective: Objective, candidates: torch.Tensor) -> torch.Tensor:
+        """returns [B] float32 on the planner's device; NaN and +-inf become -inf (they must never win)."""
+        returns = objective(candidates).to(device=self.device, dtype=torch.float32).reshape(-1)
         if returns.shape[0] != candidates.shape[0]:
             raise ValueError(f"objective returned {returns.shape[0]} values for {candidates.shape[0]} candidates")
-        # A NaN must never win: rank it below everything.
-        return torch.nan_to_num(returns, nan=-math.inf)
+        return torch.where(torch.isfinite(returns), returns, torch.full_like(returns, -math.inf))
 
 
 class RandomShooting(Planner):

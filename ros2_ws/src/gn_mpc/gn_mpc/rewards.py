@@ -13,8 +13,8 @@ The reward of a control step is a function of ``(state [B, S], action [B, A], ne
   ``5e-4 * 6 * 14 = 0.042`` per step. The simulator (as Gymnasium) reads the torso ``x`` from ``data.xpos``
   after ``mj_step``, i.e. from the kinematics of the last RK4 stage of the last substep, while the
   published state is refreshed; the difference between the two rewards per step is
-  ``((stale - fresh)(t+1) - (stale - fresh)(t)) / dt``, measured below 1e-2 on random actions
-  (see ``tests/test_mpc_rewards.py``), and it telescopes over a horizon.
+  ``((stale - fresh)(t+1) - (stale - fresh)(t)) / dt``, measured on 4000 random steps: median 1.6e-3,
+  max 0.11 (contact impacts); it telescopes over a horizon (see ``tests/test_mpc_rewards.py``).
 
 Termination (Ant: ``terminate_when_unhealthy``): a step whose next state is unhealthy is terminal. Its own
 reward counts (forward and control terms, no healthy bonus), exactly as the environment pays it; the rewards of

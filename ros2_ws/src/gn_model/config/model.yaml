@@ -1,0 +1,17 @@
+# Parameters of gn_model/model_node (see `gn_model.config.ModelNodeConfig` for every field's
+# meaning). The model and training preset is `preset`, by default the architecture's (gn: gn_best,
+# mlp: mlp; gn_model/presets.py); these values override its epochs, batch size, learning rate and seed.
+gn_model:
+  ros__parameters:
+    architecture: gn          # gn | mlp
+    device: cpu               # torch device: cpu, cuda, cuda:0 ...
+    data_dir: data/gn_model   # transition buffer + checkpoint; survives restarts
+    train_every: 2000         # new transitions between retrainings
+    epochs_per_update: 30     # epochs of every (re)training
+    batch_size: 64
+    learning_rate: 0.002
+    init_weights: ""          # checkpoint to fine-tune from ("": data_dir's checkpoint, else from scratch)
+    seed: 0
+    preset: ""                # "" = the architecture's default; paper | gn_best | mlp | mlp_tuned | mlp_paper
+    torch_threads: 1          # the simulator and the planner need the other cores
+    flush_period: 0.5         # seconds between buffer writes (at most this much is lost on SIGKILL)

@@ -1,0 +1,461 @@
+"""Model benchmark (``scripts/bench_model``): data from the simulator core, no ROS.
+
+Collects transitions with :class:`gn_sim.simulator.Simulator` (random actions and/or a crude
+scripted gait), trains every preset on the same healthy data, and measures:
+
+* parameters, training throughput (training windows per second of gradient steps, i.e.
+  transitions/s for one-step presets), inference time of ``predict_next`` on 1000 graphs;
+* one-step and H-step open-loop errors on held-out healthy episodes, zero-shot on a crippled
+  joint and on the ``blocks`` terrain, and after fine-tuning on 2,000 faulted transitions.
+
+Errors are reported two ways: ``norm`` = MSE over the state dimensions that vary, each divided by
+the variance of the true change over the same horizon on the held-out healthy data (1.0 = as bad
+as predicting the average change; the zero-change baseline is printed for reference), and
+``rmse`` = root mean square error over all state dimensions in state units (SI: m, rad, m/s,
+rad/s mixed, dominated by the velocities).
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import json
+import math
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from gn_model.graph import GraphStructure
+from gn_model.model import ForwardModel
+from gn_model.presets import PRESETS, build_model, preset
+from gn_model.training import Trainer, TrainProgress, TransitionData
+from gn_sim.config import SimConfig
+from gn_sim.robots import base_mjcf, topology_from_mjcf
+from gn_sim.simulator import Simulator
+from gn_sim.terrain import BlocksConfig
+
+POLICIES = ("random", "gait", "mixed")
+DEFAULT_CRIPPLED_JOINT = {"half_cheetah": "bthigh", "ant": "hip_1"}
+
+
+# --- data ------------------------------------------------------------------------------------
+def collect_transitions(
+    robot: str,
+    count: int,
+    seed: int,
+    episode_steps: int = 200,
+    policy: str = "mixed",
+    crippled_joint: str | None = None,
+    terrain_seed: int | None = None,
+    first_episode: int = 0,
+) -> TransitionData:
+    """``count`` transitions of ``robot`` under ``policy`` (reset on termination/truncation).
+
+    ``random``: uniform actions in the control range; ``gait``: per episode a sinusoid per joint
+    (random frequency 1-4 Hz, amplitude 0.3-1, phase) plus N(0, 0.3) noise, clipped; ``mixed``:
+    alternate episodes of both. ``crippled_joint``: that joint at strength 0; ``terrain_seed``:
+    the ``blocks`` terrain with that seed; an episode there also ends when the root comes within
+    1 m of the edge of the block field (beyond it the robot falls to the floor 1 m below, which
+    is not the dynamics under test). Episode ids start at ``first_episode``.
+    """
+    if policy not in POLICIES:
+        raise ValueError(f"unknown policy {policy!r}; valid: {', '.join(POLICIES)}")
+    simulator = Simulator(SimConfig(robot=robot, seed=seed, episode_steps=episode_steps))
+    if terrain_seed is not None:
+        simulator.set_terrain("blocks", terrain_seed)
+    if crippled_joint is not None:
+        simulator.cripple_joint(crippled_joint, 0.0)
+    rng = np.random.default_rng(seed + 7919)
+    low, high = simulator.action_low, simulator.action_high
+    num_actions = len(low)
+    episodes, steps, states, actions, next_states = [], [], [], [], []
+    episode, current = first_episode, simulator.reset()
+    gait = _gait_parameters(rng, num_actions)
+    while len(states) < count:
+        use_gait = policy == "gait" or (policy == "mixed" and (episode - first_episode) % 2 == 1)
+        if use_gait:
+            t = current.step * simulator.dt
+            frequency, amplitude, phase = gait
+            action = amplitude * np.sin(2 * np.pi * frequency * t + phase) + 0.3 * rng.standard_normal(num_actions)
+        else:
+            action = rng.uniform(low, high)
+        action = np.clip(action, low, high)
+        result = simulator.step(action)
+        episodes.append(episode)
+        steps.append(current.step)
+        states.append(current.state)
+        actions.append(result.applied_action)
+        next_states.append(result.state)
+        current = result
+        if result.terminated or result.truncated or (terrain_seed is not None and not _on_block_field(result.state)):
+            current = simulator.reset()
+            episode += 1
+            gait = _gait_parameters(rng, num_actions)
+    return TransitionData.from_arrays(episodes, steps, np.array(states), np.array(actions), np.array(next_states))
+
+
+def _on_block_field(state: np.ndarray, margin: float = 1.0) -> bool:
+    """Whether the root's x, y (``state[0:2]``) are at least ``margin`` inside the block field."""
+    blocks = BlocksConfig()
+    end_x = blocks.start_x + blocks.count * (blocks.length + blocks.gap)
+    x, y = float(state[0]), float(state[1])
+    return blocks.start_x + margin < x < end_x - margin and abs(y) < 0.5 * blocks.width - margin
+
+
+def _gait_parameters(rng: np.random.Generator, num_actions: int) -> tuple[float, np.ndarray, np.ndarray]:
+    frequency = float(rng.uniform(1.0, 4.0))
+    return frequency, rng.uniform(0.3, 1.0, num_actions), rng.uniform(0, 2 * np.pi, num_actions)
+
+
+# --- metrics ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ErrorScales:
+    """Per-dimension variances of the true change over 1 and H steps (held-out healthy data)."""
+
+    one_step: np.ndarray
+    """[S] variance of s_{t+1} - s_t (0 for constant dimensions)."""
+    horizon: np.ndarray
+    """[S] variance of s_{t+H} - s_t."""
+    horizon_steps: int
+    """H"""
+
+
+def error_scales(data: TransitionData, horizon: int) -> ErrorScales:
+    windows = data.windows(horizon)
+    change = data.next_states[windows[:, -1]] - data.states[windows[:, 0]]
+    return ErrorScales(data.deltas.var(axis=0), change.var(axis=0), horizon)
+
+
+def _errors(predicted: np.ndarray, true: np.ndarray, variance: np.ndarray) -> dict[str, float]:
+    varying = variance > 1e-12
+    squared = np.square(predicted - true)
+    return {
+        "norm": float(np.mean(squared[:, varying] / variance[varying])),
+        "rmse": float(np.sqrt(np.mean(squared))),
+    }
+
+
+def evaluate(
+    model: ForwardModel | None, data: TransitionData, scales: ErrorScales, stride: int = 5
+) -> dict[str, dict[str, float]]:
+    """One-step and H-step open-loop errors of ``model`` on ``data`` (None: zero-change baseline).
+
+    H-step: from every ``stride``-th start of a run of H consecutive transitions, the model is
+    rolled out on the recorded actions and its s_{t+H} compared with the recorded one.
+    """
+    horizon = scales.horizon_steps
+    windows = data.windows(horizon)[::stride]
+    if model is None:
+        one_step = data.states
+        final = data.states[windows[:, 0]]
+    else:
+        with torch.inference_mode():
+            device = model.device
+            states = torch.as_tensor(data.states, dtype=torch.float32, device=device)
+            actions = torch.as_tensor(data.actions, dtype=torch.float32, device=device)
+            one_step = np.concatenate(
+                [
+                    model.predict_next(states[i : i + 4096], actions[i : i + 4096]).cpu().numpy()
+                    for i in range(0, len(states), 4096)
+                ]
+            )
+            start = states[torch.as_tensor(windows[:, 0], device=device)]
+            rollout_actions = actions[torch.as_tensor(windows, device=device)]
+            final = model.rollout(start, rollout_actions)[:, -1].cpu().numpy()
+    return {
+        "one_step": _errors(one_step, data.next_states, scales.one_step),
+        f"{horizon}_step": _errors(final, data.next_states[windows[:, -1]], scales.horizon),
+    }
+
+
+def inference_ms(model: ForwardModel, batch: int = 1000, repeats: int = 20) -> dict[str, float]:
+    """Wall time of ``predict_next`` on ``batch`` graphs under inference mode (ms: median, min)."""
+    generator = torch.Generator().manual_seed(0)
+    state = torch.randn(batch, model.state_dim, generator=generator).to(model.device)
+    action = (torch.rand(batch, model.action_dim, generator=generator) * 2 - 1).to(model.device)
+    times = []
+    with torch.inference_mode():
+        for _ in range(3):
+            model.predict_next(state, action)
+        for _ in range(repeats):
+            started = time.perf_counter()
+            model.predict_next(state, action)
+            if model.device.type == "cuda":
+                torch.cuda.synchronize(model.device)
+            times.append(time.perf_counter() - started)
+    return {"median": 1e3 * float(np.median(times)), "min": 1e3 * float(np.min(times))}
+
+
+# --- the benchmark ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class BenchmarkConfig:
+    """Command-line settings of the benchmark."""
+
+    robot: str = "half_cheetah"
+    """``half_cheetah`` or ``ant``."""
+    presets: tuple[str, ...] = ("paper", "gn_best", "mlp", "mlp_tuned")
+    """Presets to train and compare."""
+    train_transitions: int = 10000
+    """Healthy training transitions (20% of the episodes are the trainer's validation split)."""
+    test_transitions: int = 2000
+    """Transitions of every held-out test set (healthy, crippled, blocks)."""
+    finetune_transitions: int = 2000
+    """Faulted transitions used for fine-tuning."""
+    episode_steps: int = 200
+    """Episode length of the collected data."""
+    policy: str = "mixed"
+    """``random``, ``gait`` or ``mixed``."""
+    epochs: int | None = None
+    """Override every preset's training epochs (None: the preset's)."""
+    finetune_epochs: int | None = None
+    """Override every preset's fine-tuning epochs."""
+    horizon: int = 15
+    """Open-loop horizon of the multi-step error."""
+    faults: tuple[str, ...] = ("cripple", "blocks")
+    """Faults to evaluate zero-shot and after fine-tuning."""
+    seed: int = 0
+    """Seed of the data, the weights and the training."""
+    threads: int = 1
+    """torch.set_num_threads. 1 by default: with other processes on the same cores (the other
+    nodes, other jobs) two OpenMP threads were measured up to 25x slower than one."""
+    device: str = "cpu"
+    """Torch device."""
+    bfloat16: bool = True
+    """Also time and score each model with its core in bfloat16 (``set_planning_dtype``)."""
+
+
+def run_benchmark(config: BenchmarkConfig, log: Callable[[str], None] = print) -> dict:
+    """Run everything; returns the JSON-ready results."""
+    torch.set_num_threads(config.threads)
+    robot, seed = config.robot, config.seed
+    started = time.perf_counter()
+    joint = DEFAULT_CRIPPLED_JOINT[robot]
+    steps = config.episode_steps
+
+    def gather(name: str, count: int, offset: int, **fault: object) -> TransitionData:
+        t0 = time.perf_counter()
+        data = collect_transitions(
+            robot, count, seed + offset, steps, config.policy, first_episode=offset * 10000, **fault
+        )
+        log(
+            f"[bench] collected {name}: {len(data)} transitions, {len(np.unique(data.episodes))} episodes "
+            f"({time.perf_counter() - t0:.1f} s)"
+        )
+        return data
+
+    train = gather("healthy train", config.train_transitions, 0)
+    tests = {"healthy": gather("healthy test", config.test_transitions, 1)}
+    fault_kwargs = {"cripple": {"crippled_joint": joint}, "blocks": {"terrain_seed": seed + 12345}}
+    finetune_sets = {}
+    for number, fault in enumerate(config.faults):
+        tests[fault] = gather(f"{fault} test", config.test_transitions, 2 + 2 * number, **fault_kwargs[fault])
+        finetune_sets[fault] = gather(
+            f"{fault} fine-tune", config.finetune_transitions, 3 + 2 * number, **fault_kwargs[fault]
+        )
+    scales = error_scales(tests["healthy"], config.horizon)
+    results: dict[str, dict] = {"zero_change": {name: evaluate(None, data, scales) for name, data in tests.items()}}
+
+    for name in config.presets:
+        chosen = preset(name)
+        train_config = (
+            chosen.train if config.epochs is None else dataclasses.replace(chosen.train, epochs=config.epochs)
+        )
+        train_config = dataclasses.replace(train_config, seed=seed)
+        model = build_model(chosen.model.architecture, name, _structure_of(robot), config.device, seed=seed)
+        log(f"[bench] training {name}: {model.num_parameters():,} parameters, {train_config.epochs} epochs")
+        outcome = Trainer(model, train_config).fit(train, progress=_progress_logger(log, name))
+        entry: dict = {
+            "description": chosen.description,
+            "parameters": model.num_parameters(),
+            "train": {
+                "seconds": outcome.seconds,
+                "epochs": outcome.epochs,
+                "transitions_per_second": outcome.transitions_per_second,
+                "train_loss": outcome.train_loss,
+                "validation_loss": outcome.validation_loss,
+                "validation_mse": outcome.validation_mse,
+            },
+            "inference_ms_1000": inference_ms(model),
+            "zero_shot": {test: evaluate(model, data, scales) for test, data in tests.items()},
+            "fine_tuned": {},
+        }
+        if config.bfloat16:
+            model.set_planning_dtype(torch.bfloat16)
+            entry["bfloat16"] = {
+                "inference_ms_1000": inference_ms(model),
+                "healthy": evaluate(model, tests["healthy"], scales),
+            }
+            model.set_planning_dtype(None)
+        for fault, data in finetune_sets.items():
+            tuned = copy.deepcopy(model)
+            tune_config = (
+                chosen.finetune
+                if config.finetune_epochs is None
+                else dataclasses.replace(chosen.finetune, epochs=config.finetune_epochs)
+            )
+            tune_outcome = Trainer(tuned, dataclasses.replace(tune_config, seed=seed)).fit(data, fit_normaliser=False)
+            entry["fine_tuned"][fault] = evaluate(tuned, tests[fault], scales)
+            entry["fine_tuned"][fault]["seconds"] = tune_outcome.seconds
+        results[name] = entry
+        log(
+            f"[bench] {name}: healthy 1-step {entry['zero_shot']['healthy']['one_step']['norm']:.4f}, "
+            f"{config.horizon}-step {entry['zero_shot']['healthy'][f'{config.horizon}_step']['norm']:.4f} "
+            f"({time.perf_counter() - started:.0f} s so far)"
+        )
+    return {
+        "settings": _settings(config),
+        "machine": {
+            "torch": torch.__version__,
+            "threads": torch.get_num_threads(),
+            "cpus": os.cpu_count(),
+            "platform": platform.platform(),
+            "device": config.device,
+        },
+        "crippled_joint": joint,
+        "data": {"train": len(train), **{f"test_{k}": len(v) for k, v in tests.items()}},
+        "seconds": time.perf_counter() - started,
+        "results": results,
+    }
+
+
+def _structure_of(robot: str) -> GraphStructure:
+    return GraphStructure.from_topology(topology_from_mjcf(base_mjcf(robot)))
+
+
+def _progress_logger(log: Callable[[str], None], name: str) -> Callable[[TrainProgress], None]:
+    def report(progress: TrainProgress) -> None:
+        if progress.epoch == progress.epochs or progress.epoch % max(1, progress.epochs // 5) == 0:
+            log(
+                f"[bench]   {name} epoch {progress.epoch}/{progress.epochs}: train {progress.train_loss:.4g}, "
+                f"validation {progress.validation_loss:.4g} ({progress.seconds:.0f} s)"
+            )
+
+    return report
+
+
+def _settings(config: BenchmarkConfig) -> dict:
+    return {field.name: getattr(config, field.name) for field in dataclasses.fields(config)}
+
+
+def format_table(report: dict) -> str:
+    """The results as two fixed-width text tables (normalised errors, then RMSE)."""
+    horizon = report["settings"]["horizon"]
+    faults = report["settings"]["faults"]
+    results = report["results"]
+    columns = [("healthy", "zero_shot", "healthy")]
+    for fault in faults:
+        columns += [(f"{fault} 0-shot", "zero_shot", fault), (f"{fault} tuned", "fine_tuned", fault)]
+    lines = []
+    for unit in ("norm", "rmse"):
+        header = f"{'preset':<12}{'params':>10}{'train s':>9}{'trans/s':>9}{'ms/1000':>9}"
+        for title, _, _ in columns:
+            header += f" | {title:^17}"
+        lines.append(
+            f"errors: {unit} ({'MSE / variance of the true change' if unit == 'norm' else 'state units'}); "
+            f"each cell: 1-step / {horizon}-step"
+        )
+        lines.append(header)
+        lines.append("-" * len(header))
+        for name, entry in results.items():
+            if name == "zero_change":
+                row = f"{'zero-change':<12}{'':>10}{'':>9}{'':>9}{'':>9}"
+            else:
+                row = (
+                    f"{name:<12}{entry['parameters']:>10,}{entry['train']['seconds']:>9.0f}"
+                    f"{entry['train']['transitions_per_second']:>9.0f}{entry['inference_ms_1000']['median']:>9.1f}"
+                )
+            for _, kind, test in columns:
+                cell = entry.get(test) if name == "zero_change" else entry[kind].get(test)
+                if name == "zero_change" and kind == "fine_tuned":
+                    cell = None
+                row += " | " + (
+                    f"{cell['one_step'][unit]:>8.4f}/{cell[f'{horizon}_step'][unit]:<8.4f}" if cell else f"{'':17}"
+                )
+            lines.append(row)
+        lines.append("")
+    precise = [(name, entry) for name, entry in results.items() if "bfloat16" in entry]
+    if precise:
+        lines.append(f"bfloat16 core (set_planning_dtype): ms/1000 and healthy 1-step / {horizon}-step norm")
+        for name, entry in precise:
+            cell, float32_ms = entry["bfloat16"], entry["inference_ms_1000"]["median"]
+            lines.append(
+                f"{name:<12}{cell['inference_ms_1000']['median']:>9.1f} ms (float32 {float32_ms:.1f})"
+                f"   {cell['healthy']['one_step']['norm']:.4f} / {cell['healthy'][f'{horizon}_step']['norm']:.4f}"
+            )
+        lines.append("")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="bench_model", description=__doc__.split("\n\n")[0])
+    defaults = BenchmarkConfig()
+    parser.add_argument("--robot", default=defaults.robot, choices=("half_cheetah", "ant"))
+    parser.add_argument("--presets", default=",".join(defaults.presets), help=f"comma list of {', '.join(PRESETS)}")
+    parser.add_argument("--train-transitions", type=int, default=defaults.train_transitions)
+    parser.add_argument("--test-transitions", type=int, default=defaults.test_transitions)
+    parser.add_argument("--finetune-transitions", type=int, default=defaults.finetune_transitions)
+    parser.add_argument("--episode-steps", type=int, default=defaults.episode_steps)
+    parser.add_argument("--policy", default=defaults.policy, choices=POLICIES)
+    parser.add_argument("--epochs", type=int, default=None, help="override every preset's training epochs")
+    parser.add_argument("--finetune-epochs", type=int, default=None, help="override every preset's fine-tuning epochs")
+    parser.add_argument("--horizon", type=int, default=defaults.horizon)
+    parser.add_argument("--faults", default=",".join(defaults.faults), help="comma list of cripple, blocks (or '')")
+    parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument("--threads", type=int, default=defaults.threads)
+    parser.add_argument("--device", default=defaults.device)
+    parser.add_argument("--no-bfloat16", action="store_true", help="skip the bfloat16 planning-precision check")
+    parser.add_argument("--out", default=None, help="JSON report path (default runs/bench_model-<robot>-<time>.json)")
+    args = parser.parse_args(argv)
+    presets = tuple(p for p in args.presets.split(",") if p)
+    for name in presets:
+        preset(name)  # ValueError with the valid names
+    faults = tuple(f for f in args.faults.split(",") if f)
+    unknown = set(faults) - {"cripple", "blocks"}
+    if unknown:
+        parser.error(f"unknown faults {sorted(unknown)}; valid: cripple, blocks")
+    config = BenchmarkConfig(
+        robot=args.robot,
+        presets=presets,
+        train_transitions=args.train_transitions,
+        test_transitions=args.test_transitions,
+        finetune_transitions=args.finetune_transitions,
+        episode_steps=args.episode_steps,
+        policy=args.policy,
+        epochs=args.epochs,
+        finetune_epochs=args.finetune_epochs,
+        horizon=args.horizon,
+        faults=faults,
+        seed=args.seed,
+        threads=args.threads,
+        device=args.device,
+        bfloat16=not args.no_bfloat16,
+    )
+    report = run_benchmark(config)
+    report["command"] = " ".join(["scripts/bench_model", *(argv if argv is not None else sys.argv[1:])])
+    out = args.out or os.path.join("runs", f"bench_model-{args.robot}-{time.strftime('%Y%m%d-%H%M%S')}.json")
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    with open(out, "w", encoding="utf-8") as handle:
+        json.dump(report, handle, indent=2, default=_json_default)
+    print()
+    print(format_table(report))
+    print(f"[bench] {report['command']}: {report['seconds']:.0f} s; report written to {out}")
+    return 0
+
+
+def _json_default(value: object) -> object:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return str(value)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,182 @@
+"""Named model + training presets and :func:`build_model`.
+
+=========  ====  =====================================================================================
+preset     arch  what it is
+=========  ====  =====================================================================================
+paper      gn    Section 3 as written: node 13 / edge 4 / global 10 features in raw SI units (no
+                 normalisation), (512, 512) ReLU MLPs in both GN blocks, plain SGD on the L2 loss of
+                 the state delta, zero-mean Gaussian noise on the training inputs (0.01 data std).
+                 Not given in the paper, our choices: latent sizes 64, which makes the model about 6x
+                 the MLP's parameters as the paper reports (2.3 M vs 0.37 M, half-cheetah); SGD lr
+                 1e-3 (the largest of 1e-4, 1e-3, 3e-3 that did not diverge); batch 128; 5 epochs
+                 (the model costs ~20x gn_best per sample to train).
+gn_best    gn    The GN we measured best for its planning cost (``scripts/bench_model``; half-cheetah,
+                 10k transitions, one-step / 15-step normalised error on held-out episodes, each
+                 change measured against the previous step): inputs and targets standardised (needed:
+                 raw units leave small-scale dimensions unlearned), node x/y relative to the root,
+                 one-hot node and joint ids (0.136 -> 0.10 / 0.74 -> 0.33), (64,) hidden layers
+                 (32: 0.15 / 0.48, 128: 0.058 / 0.24 at 2.5x the inference cost), batch 64 instead of
+                 256 (0.10 -> 0.053 / 0.33 -> 0.24), a wide f_g (it runs once per graph, so it is
+                 cheap: -> 0.046 / 0.21), Adam with a cosine schedule, 30 epochs. Tried and not kept:
+                 LayerNorm, two hidden layers, input noise 0.02 (no gain), a 2- or 3-step loss (15-step
+                 error -1%..-12% but one-step worse and 2-3x the training time).
+mlp        mlp   Nagabandi et al. 2017: concat(state, action) -> delta, (512, 512) ReLU, inputs and
+                 targets standardised, Adam 1e-3, batch 512, 60 epochs, one-step MSE. Gets the same
+                 root-relative x/y as gn_best (Nagabandi's Gym observations leave out the root x too).
+mlp_tuned  mlp   The same MLP trained with what helped the GN (cosine schedule, batch 128), so that the
+                 GN is also compared with a well-trained MLP.
+mlp_paper  mlp   The mlp preset on the absolute state (world x/y), as the paper's baseline would see it.
+=========  ====  =====================================================================================
+
+The default preset of an architecture (:data:`DEFAULT_PRESETS`) is ``gn_best`` for ``gn`` and
+``mlp`` for ``mlp``. ``finetune`` is what the benchmark uses to adapt a trained model to a fault.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import torch
+
+from gn_model.config import FeatureConfig, GNConfig, MLPConfig, ModelConfig, TrainConfig
+from gn_model.graph import GraphStructure
+from gn_model.model import ForwardModel
+from gn_sim.robots import RobotTopology
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A model configuration with the training configuration it was tuned with."""
+
+    model: ModelConfig
+    """Architecture, features and sizes."""
+    train: TrainConfig
+    """Optimiser, loss, epochs, batch size ... (the node overrides epochs, batch, lr and seed)."""
+    finetune: TrainConfig
+    """Training used to adapt a trained model to new data (fewer epochs, lower learning rate)."""
+    description: str
+    """One line for listings."""
+
+
+def _preset(name: str, model: ModelConfig, train: TrainConfig, finetune: TrainConfig, description: str) -> Preset:
+    return Preset(dataclasses.replace(model, preset=name), train, finetune, description)
+
+
+PRESETS: dict[str, Preset] = {
+    "paper": _preset(
+        "paper",
+        ModelConfig(
+            architecture="gn",
+            features=FeatureConfig(normalise=False, relative_positions=False, node_ids=False, joint_ids=False),
+            gn=GNConfig(hidden=(512, 512), edge_latent=64, node_latent=64, global_latent=64, final_global=True),
+        ),
+        TrainConfig(epochs=5, batch_size=128, learning_rate=1e-3, optimizer="sgd", loss="paper_l2", input_noise=0.01),
+        TrainConfig(epochs=3, batch_size=128, learning_rate=1e-3, optimizer="sgd", loss="paper_l2", input_noise=0.01),
+        "paper section 3: raw features, (512, 512) GN blocks, SGD on the L2 delta loss with input noise",
+    ),
+    "gn_best": _preset(
+        "gn_best",
+        ModelConfig(
+            architecture="gn",
+            features=FeatureConfig(normalise=True, relative_positions=True, node_ids=True, joint_ids=True),
+            gn=GNConfig(
+                hidden=(64,),
+                edge_latent=64,
+                node_latent=64,
+                global_latent=128,
+                global_hidden=(256,),
+                final_global=False,
+            ),
+        ),
+        TrainConfig(
+            epochs=30,
+            batch_size=64,
+            learning_rate=2e-3,
+            optimizer="adam",
+            loss="normalised_mse",
+            lr_schedule="cosine",
+            grad_clip_norm=10.0,
+        ),
+        TrainConfig(
+            epochs=20,
+            batch_size=64,
+            learning_rate=5e-4,
+            optimizer="adam",
+            loss="normalised_mse",
+            lr_schedule="cosine",
+            grad_clip_norm=10.0,
+        ),
+        "best GN: normalised, root-relative, one-hot ids, (64,) blocks + wide f_g, Adam, small batches",
+    ),
+    "mlp": _preset(
+        "mlp",
+        ModelConfig(
+            architecture="mlp",
+            features=FeatureConfig(normalise=True, relative_positions=True),
+            mlp=MLPConfig(hidden=(512, 512)),
+        ),
+        TrainConfig(epochs=60, batch_size=512, learning_rate=1e-3, optimizer="adam", loss="normalised_mse"),
+        TrainConfig(epochs=20, batch_size=128, learning_rate=5e-4, optimizer="adam", loss="normalised_mse"),
+        "Nagabandi et al. 2017: MLP (512, 512), normalised, root-relative x/y, Adam 1e-3, batch 512, 60 epochs",
+    ),
+    "mlp_tuned": _preset(
+        "mlp_tuned",
+        ModelConfig(
+            architecture="mlp",
+            features=FeatureConfig(normalise=True, relative_positions=True),
+            mlp=MLPConfig(hidden=(512, 512)),
+        ),
+        TrainConfig(
+            epochs=60, batch_size=128, learning_rate=1e-3, optimizer="adam", loss="normalised_mse", lr_schedule="cosine"
+        ),
+        TrainConfig(
+            epochs=20, batch_size=64, learning_rate=5e-4, optimizer="adam", loss="normalised_mse", lr_schedule="cosine"
+        ),
+        "the same MLP trained with the tricks that helped the GN: cosine schedule, batch 128",
+    ),
+    "mlp_paper": _preset(
+        "mlp_paper",
+        ModelConfig(architecture="mlp", features=FeatureConfig(normalise=True), mlp=MLPConfig(hidden=(512, 512))),
+        TrainConfig(epochs=60, batch_size=512, learning_rate=1e-3, optimizer="adam", loss="normalised_mse"),
+        TrainConfig(epochs=20, batch_size=128, learning_rate=5e-4, optimizer="adam", loss="normalised_mse"),
+        "the mlp preset on the absolute state (world x/y), as the paper's baseline would see it",
+    ),
+}
+
+DEFAULT_PRESETS = {"gn": "gn_best", "mlp": "mlp"}
+"""Preset used when only the architecture is given."""
+
+
+def preset(name: str) -> Preset:
+    """The preset called ``name``; ValueError naming the valid ones otherwise."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; valid presets: {', '.join(PRESETS)}")
+    return PRESETS[name]
+
+
+def resolve_preset(architecture: str, name: str | None = None) -> Preset:
+    """``name`` (checked against ``architecture``) or the architecture's default preset."""
+    if architecture not in DEFAULT_PRESETS:
+        raise ValueError(f"unknown architecture {architecture!r}; valid: {', '.join(DEFAULT_PRESETS)}")
+    chosen = preset(name or DEFAULT_PRESETS[architecture])
+    if chosen.model.architecture != architecture:
+        raise ValueError(
+            f"preset {chosen.model.preset!r} is a {chosen.model.architecture!r} model, not {architecture!r}"
+        )
+    return chosen
+
+
+def build_model(
+    architecture: str,
+    preset_name: str | None,
+    topology: RobotTopology | GraphStructure,
+    device: torch.device | str = "cpu",
+    seed: int = 0,
+) -> ForwardModel:
+    """A freshly initialised model (weights from ``seed``; the global RNG is left untouched)."""
+    structure = topology if isinstance(topology, GraphStructure) else GraphStructure.from_topology(topology)
+    config = resolve_preset(architecture, preset_name).model
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return ForwardModel(config, structure, device)

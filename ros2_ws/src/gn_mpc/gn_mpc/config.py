@@ -1,0 +1,49 @@
+"""Configuration of the MPC node (the contract's ``gn_mpc`` parameters; filled from ROS parameters by the node)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+MODELS = ("learned", "oracle")
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """What ``mpc_node`` needs; defaults equal ``config/mpc.yaml``."""
+
+    planner: str = "cem"
+    """``random_shooting`` (the paper), ``cem`` or ``mppi`` (:mod:`gn_mpc.planners`)."""
+    model: str = "learned"
+    """``learned``: the latest ``gn_model/weights``; ``oracle``: the true MuJoCo model from
+    ``gn_sim/robot_description`` and ``gn_sim/faults`` (:mod:`gn_mpc.oracle`)."""
+    horizon: int = 15
+    """H, control steps (0.05 s each) per candidate sequence."""
+    candidates: int = 1000
+    """K, sequences per plan (random shooting) or per iteration (CEM, MPPI)."""
+    iterations: int = 3
+    """Iterations per plan of CEM and MPPI (random shooting ignores it)."""
+    random_steps: int = 0
+    """Uniform random actions for the first this many control steps of the run (data collection), in addition
+    to the random actions sent before the first weights arrive in ``learned`` mode."""
+    device: str = "cpu"
+    """Torch device of the planner and the learned model (``cpu``, ``cuda``, ``cuda:1``)."""
+    seed: int = 0
+    """Seed of the planner's generator and of the random actions."""
+
+    def __post_init__(self) -> None:
+        from gn_mpc.planners import PLANNERS  # local: keeps the config importable on its own
+
+        if self.planner not in PLANNERS:
+            raise ValueError(f"unknown planner {self.planner!r}; valid planners: {', '.join(PLANNERS)}")
+        if self.model not in MODELS:
+            raise ValueError(f"unknown model {self.model!r}; valid models: {', '.join(MODELS)}")
+        if self.horizon < 1:
+            raise ValueError(f"horizon must be >= 1, got {self.horizon}")
+        if self.candidates < 1:
+            raise ValueError(f"candidates must be >= 1, got {self.candidates}")
+        if self.iterations < 1:
+            raise ValueError(f"iterations must be >= 1, got {self.iterations}")
+        if self.random_steps < 0:
+            raise ValueError(f"random_steps must be >= 0, got {self.random_steps}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")

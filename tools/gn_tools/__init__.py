@@ -1,0 +1,27 @@
+"""gn_tools: the stack's tool layer without ros2cli/launch/rosbag2 (plain Python, not a ROS package).
+
+Commands (``scripts/``; each runs ``python -m gn_tools.<module>`` with ``tools/`` on PYTHONPATH):
+
+- ``scripts/launch``  -> :mod:`gn_tools.launcher` (nodes as processes) and :mod:`gn_tools.stack`
+  (:func:`gn_tools.stack.run_stack`: nodes + recorder + fault runner + analysis in one call)
+- ``scripts/fault``   -> :mod:`gn_tools.fault` (one-shot fault service calls, timed schedules)
+- ``scripts/record``  -> :mod:`gn_tools.recorder` (rosbag2 MCAP bags with rosbags)
+- ``scripts/analyze`` -> :mod:`gn_tools.analysis` (summary.json and plots from a bag)
+
+Core modules (importable without rclpy) are listed in :data:`CORE_MODULES`; ``fault`` and
+``recorder`` are the thin ROS parts.
+"""
+
+CORE_MODULES = (
+    "gn_tools.contract",
+    "gn_tools.paths",
+    "gn_tools.params",
+    "gn_tools.runconfig",
+    "gn_tools.schedule",
+    "gn_tools.steps",
+    "gn_tools.bagtypes",
+    "gn_tools.launcher",
+    "gn_tools.stack",
+    "gn_tools.analysis",
+)
+ROS_MODULES = ("gn_tools.fault", "gn_tools.recorder")

@@ -1,0 +1,267 @@
+"""A whole run in one call: nodes + recorder + fault runner, stop at N steps, analyse. ROS-free.
+
+:func:`run_stack` is what ``scripts/launch`` does and what a demo script composes::
+
+    from gn_tools.stack import run_stack
+    result = run_stack("config/runs/demo.yaml", run_dir="runs/demo", total_steps=30000,
+                       schedule="config/faults/cripple_bthigh.yaml")
+    print(result.summary["faults"])
+
+Order: the recorder (stage 1: stopped last) and the fault runner / step watcher start first and
+are waited for (ready files); then the simulator, and once both tools receive its states (its
+lockstep step 0 waits for an action), the other nodes in ``config.nodes`` order. So the tools
+count every control step from the first, and the fault runner's steps match the bag's. The run
+ends when the fault runner has seen ``total_steps`` control steps (it exits 0; the bag has a few
+more, taken while stopping), on Ctrl-C/SIGTERM, or when any process dies (reported with its log
+tail).
+Then everything is stopped (SIGTERM, SIGKILL after ``stop_timeout``), the bag closed, and
+``<run_dir>/analysis/`` written (summary.json + plots). The run directory holds one log per
+process, ``params/<node>.yaml`` (exactly what each node got), ``faults.jsonl`` (each injection
+and its answer), ``bag/`` and ``run.json`` (config, commands, outcome).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+from gn_tools.contract import normalize_namespace
+from gn_tools.launcher import (
+    Launcher,
+    Outcome,
+    ProcessSpec,
+    merged_node_params,
+    node_specs,
+    tool_command,
+    tools_env,
+)
+from gn_tools.params import Override, parse_override
+from gn_tools.paths import RUNS, timestamped
+from gn_tools.runconfig import RunConfig, load_run_config
+from gn_tools.schedule import Schedule, load_schedule
+
+STATE_TIMEOUT_S = 180.0
+"""How long run_stack waits for the tools to get the simulator's first state (start-up on a busy machine)."""
+RECORDER = "recorder"
+FAULT_RUNNER = "fault_runner"
+
+
+@dataclass
+class StackResult:
+    """What :func:`run_stack` did."""
+
+    run_dir: Path
+    outcome: Outcome | None
+    """Why the run ended (None for a dry run)."""
+    exit_codes: dict[str, int | None] = field(default_factory=dict)
+    """Exit status of every process (negative: the signal that ended it)."""
+    pids: dict[str, int] = field(default_factory=dict)
+    """Process id (= process group id) of every process started."""
+    bag: Path | None = None
+    """The bag directory (None when not recording)."""
+    summary: dict[str, Any] | None = None
+    """The analysis summary (None when not recorded, not analysed, or the analysis failed)."""
+    analysis_error: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        """No process died, and the analysis (if asked for) worked."""
+        return (self.outcome is None or self.outcome.ok) and self.analysis_error is None
+
+
+def _as_config(run_config: RunConfig | Path | str | None) -> RunConfig:
+    if run_config is None:
+        return RunConfig()
+    if isinstance(run_config, RunConfig):
+        return run_config
+    return load_run_config(run_config)
+
+
+def state_file(run_dir: Path, tool: str) -> Path:
+    """The file a tool writes when it gets its first ``gn_sim/state``."""
+    return run_dir / f".{tool}.state"
+
+
+def tool_specs(
+    config: RunConfig, run_dir: Path, schedule: Schedule | None, record: bool, echo: tuple[str, ...] = ()
+) -> list[ProcessSpec]:
+    """Recorder and fault-runner processes for a run (the order they start in)."""
+    specs = []
+    namespace = normalize_namespace(config.namespace)
+    ns_args = ("--namespace", namespace) if namespace != "/" else ()
+    env = tools_env()
+    if record:
+        ready = run_dir / ".recorder.ready"
+        ready.unlink(missing_ok=True)
+        args = [
+            "--output",
+            str(run_dir / "bag"),
+            "--ready-file",
+            str(ready),
+            "--state-file",
+            str(state_file(run_dir, RECORDER)),
+            *ns_args,
+        ]
+        if config.record_all:
+            args.append("--all")
+        specs.append(
+            ProcessSpec(
+                RECORDER,
+                tool_command("recorder", *args),
+                env,
+                on_exit="fail",
+                stop_stage=1,
+                echo=RECORDER in echo,
+                ready_file=ready,
+            )
+        )
+    if schedule is not None and len(schedule) or config.total_steps is not None:
+        ready = run_dir / ".fault_runner.ready"
+        ready.unlink(missing_ok=True)
+        args = [
+            "--ready-file",
+            str(ready),
+            "--state-file",
+            str(state_file(run_dir, FAULT_RUNNER)),
+            "--log",
+            str(run_dir / "faults.jsonl"),
+            *ns_args,
+        ]
+        if schedule is not None and len(schedule):
+            args += ["--schedule", schedule.source]
+        if config.total_steps is not None:
+            args += ["--until-step", str(config.total_steps)]
+        on_exit = "finish" if config.total_steps is not None else "ignore"
+        specs.append(
+            ProcessSpec(FAULT_RUNNER, tool_command("fault", *args), env, on_exit=on_exit, echo=True, ready_file=ready)
+        )
+    return specs
+
+
+def run_stack(
+    run_config: RunConfig | Path | str | None = None,
+    run_dir: Path | str | None = None,
+    schedule: Schedule | Path | str | None = None,
+    record: bool | None = True,
+    total_steps: int | None = None,
+    overrides: list[Override] | list[str] = (),  # type: ignore[assignment]
+    analyze: bool = True,
+    echo: tuple[str, ...] = (),
+    dry_run: bool = False,
+    console: TextIO | None = None,
+) -> StackResult:
+    """Start the nodes, the recorder and the fault runner; wait; stop everything; analyse the bag.
+
+    Arguments given here override the run config's (``schedule``, ``record``, ``total_steps``;
+    ``record=None`` keeps the config's ``record``);
+    ``overrides`` are ``[NODE.]name:=value`` strings or :class:`gn_tools.params.Override`.
+    ``echo``: process names whose output to show (the fault runner's progress always is).
+    """
+    console = console if console is not None else sys.stderr
+    config = _as_config(run_config)
+    changes: dict[str, Any] = {}
+    if total_steps is not None:
+        changes["total_steps"] = total_steps
+    if record is not None:
+        changes["record"] = record
+    if isinstance(schedule, (str, Path)):
+        changes["schedule"] = Path(schedule).resolve()
+    if changes:
+        config = config.with_changes(**changes)
+    if isinstance(schedule, Schedule):
+        loaded: Schedule | None = schedule
+    else:
+        loaded = load_schedule(config.schedule) if config.schedule is not None else None
+    if loaded is not None and len(loaded) and not Path(loaded.source).is_file():
+        raise ValueError("run_stack needs a schedule that comes from a file (load_schedule) to pass to the runner")
+    parsed = [o if isinstance(o, Override) else parse_override(o) for o in overrides]
+    merged_node_params(config, parsed)  # every parameter problem before anything is created
+    if run_dir is None:
+        run_dir = Path(tempfile.mkdtemp(prefix="gn_dry_run_")) if dry_run else timestamped(RUNS, "run_")
+    run_dir = Path(run_dir)
+    if config.record and (run_dir / "bag").exists():
+        raise FileExistsError(f"{run_dir / 'bag'} exists: use a new run directory")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    nodes = node_specs(config, run_dir, parsed)
+    tools = tool_specs(config, run_dir, loaded, config.record, echo)
+    nodes = [ProcessSpec(s.name, s.command, s.env, s.on_exit, s.stop_stage, s.name in echo) for s in nodes]
+    record_info: dict[str, Any] = {
+        "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(config).items()},
+        "overrides": [f"{o.node + '.' if o.node else ''}{o.name}:={o.value}" for o in parsed],
+        "commands": {s.name: list(s.command) for s in [*tools, *nodes]},
+        "started": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
+    if dry_run:
+        for spec in [*tools, *nodes]:
+            print(f"{spec.name}: {' '.join(spec.command)}", file=console)
+        for node in config.nodes:
+            print(
+                f"--- {run_dir / 'params' / (node + '.yaml')}\n{(run_dir / 'params' / (node + '.yaml')).read_text()}",
+                file=console,
+            )
+        return StackResult(run_dir, None)
+    launcher = Launcher(run_dir, config.domain_id, config.stop_timeout, console)
+    launcher.say(f"run directory {run_dir} (ROS_DOMAIN_ID={launcher.domain_id}); nodes: {', '.join(config.nodes)}")
+    outcome: Outcome | None = None
+    with launcher.signals_handled():  # Ctrl-C/SIGTERM from here on: a clean stop, never a traceback
+        try:
+            for spec in tools:
+                state_file(run_dir, spec.name).unlink(missing_ok=True)
+            sim_first = sorted(nodes, key=lambda spec: spec.name != "gn_sim")  # stable: the rest keep their order
+            for index, spec in enumerate([*tools, *sim_first]):
+                if launcher.interrupted or outcome is not None:
+                    break
+                launcher.start(spec)
+                if spec.name == "gn_sim" and tools and index < len(tools) + len(sim_first) - 1:
+                    # The controller starts only once every tool gets the simulator's states: in lockstep
+                    # mode nothing is stepped before, so the fault runner and the bag count every step.
+                    launcher.say("waiting until the recorder / fault runner receive gn_sim/state ...")
+                    outcome = launcher.wait_for_files(
+                        [state_file(run_dir, t.name) for t in tools], STATE_TIMEOUT_S, "the first gn_sim/state"
+                    )
+            if outcome is None and launcher.interrupted:
+                outcome = Outcome("signal", None, None, "interrupted while starting")
+            elif outcome is None:
+                outcome = launcher.run()
+        except RuntimeError as error:
+            outcome = Outcome("died", None, None, str(error))
+        finally:
+            exit_codes = launcher.stop()
+    if outcome.reason == "died":
+        launcher.say(f"ERROR: {outcome.detail}")
+    else:
+        launcher.say(f"run ended: {outcome.detail}")
+    pids = {r.spec.name: r.process.pid for r in launcher.processes}
+    result = StackResult(run_dir, outcome, exit_codes, pids, run_dir / "bag" if config.record else None)
+    if result.bag is not None and analyze and (result.bag / "metadata.yaml").exists():
+        from gn_tools.analysis import analyze as analyze_bag
+        from gn_tools.analysis import report
+
+        try:
+            launcher.say("analysing the bag ...")
+            result.summary = analyze_bag(result.bag, run_dir / "analysis", namespace=config.namespace or "/")
+            print(report(result.summary), file=console)
+            launcher.say(f"analysis in {run_dir / 'analysis'}")
+        except Exception as error:  # noqa: BLE001 (the run's data stays; report why the analysis failed)
+            result.analysis_error = f"{type(error).__name__}: {error}"
+            launcher.say(f"ERROR: analysis failed: {result.analysis_error}")
+    elif result.bag is not None and not (result.bag / "metadata.yaml").exists():
+        launcher.say(f"WARNING: no readable bag in {result.bag} (see {run_dir / (RECORDER + '.log')})")
+    record_info.update(
+        ended=time.strftime("%Y-%m-%d %H:%M:%S"),
+        outcome={
+            "reason": outcome.reason,
+            "process": outcome.process,
+            "returncode": outcome.returncode,
+            "detail": outcome.detail,
+        },
+        exit_codes=exit_codes,
+        analysis_error=result.analysis_error,
+    )
+    (run_dir / "run.json").write_text(json.dumps(record_info, indent=2, default=str) + "\n")
+    return result
