@@ -142,3 +142,13 @@ def test_bfloat16_planning_copy_is_close_and_never_saved() -> None:
     model.set_planning_dtype(None)
     with torch.no_grad():
         assert torch.equal(model.predict_delta(state, action), exact)
+
+
+def test_clip_bounds_the_standardised_inputs() -> None:
+    model = fitted_model("gn_best")
+    assert model.config.features.clip == 10.0
+    far = torch.full((2, model.state_dim), 1e6)
+    with torch.no_grad():
+        normalised = model.normaliser.normalise_features(far)
+        assert normalised.abs().max() <= 10.0
+        assert torch.isfinite(model.predict_next(far, torch.zeros(2, model.action_dim))).all()

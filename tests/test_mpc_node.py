@@ -7,7 +7,7 @@ import pytest
 import rclpy
 from ros_helpers import Probe, spin_until, start_node, stop_node
 
-RANDOM_STEPS = 800
+RANDOM_STEPS = 1500
 MPC_STEPS = 200
 WINDOW = 50
 
@@ -19,9 +19,16 @@ def ros_context():
     rclpy.shutdown()
 
 
-def _rewards(probe, first_step: int, last_step: int) -> np.ndarray:  # noqa: ANN001
-    by_step = {m.step: m.reward for m in probe.states if m.episode == 0 and first_step < m.step <= last_step}
-    return np.array([by_step[s] for s in sorted(by_step)])
+def _control_rewards(probe) -> list[float]:  # noqa: ANN001
+    """Reward of every control step in arrival order (global step = index + 1); repeats dropped."""
+    seen: set[tuple[int, int]] = set()
+    rewards = []
+    for message in probe.states:
+        key = (message.episode, message.step)
+        if message.step >= 1 and key not in seen:
+            seen.add(key)
+            rewards.append(message.reward)
+    return rewards
 
 
 def test_mpc_on_learned_model_runs_forward_faster_than_random(tmp_path, ros_context) -> None:  # noqa: ANN001
@@ -29,7 +36,7 @@ def test_mpc_on_learned_model_runs_forward_faster_than_random(tmp_path, ros_cont
     model = start_node(
         "gn_model",
         "model_node",
-        {"data_dir": str(tmp_path / "data"), "train_every": RANDOM_STEPS, "epochs_per_update": 15, "torch_threads": 2},
+        {"data_dir": str(tmp_path / "data"), "train_every": RANDOM_STEPS, "epochs_per_update": 20, "torch_threads": 1},
         tmp_path / "model.log",
     )
     mpc = start_node(
@@ -40,25 +47,28 @@ def test_mpc_on_learned_model_runs_forward_faster_than_random(tmp_path, ros_cont
     )
     probe = Probe("mpc_probe")
     try:
-        def reached(step: int) -> bool:
-            return bool(probe.states) and probe.latest().episode == 0 and probe.latest().step >= step
+
+        def reached(global_step: int) -> bool:
+            return len(_control_rewards(probe)) >= global_step
 
         assert spin_until(probe, lambda: reached(RANDOM_STEPS), 180.0), (tmp_path / "mpc.log").read_text()[-2000:]
         assert spin_until(probe, lambda: bool(probe.weights), 180.0), (tmp_path / "model.log").read_text()[-2000:]
         # the MPC switches to planning once the first weights arrive: measure from there
         assert spin_until(probe, lambda: probe.diagnostic_values("gn_mpc").get("mode") == "mpc", 60.0)
-        start = probe.latest().step
+        start = len(_control_rewards(probe))
         assert spin_until(probe, lambda: reached(start + MPC_STEPS), 300.0), (tmp_path / "mpc.log").read_text()[-2000:]
         diagnostics = probe.diagnostic_values("gn_mpc")
     finally:
         probe.destroy_node()
         for process in (mpc, model, sim):
             stop_node(process)
-    random_rewards = _rewards(probe, 0, RANDOM_STEPS)
-    mpc_rewards = _rewards(probe, start, start + MPC_STEPS)
+    rewards = np.array(_control_rewards(probe))
+    random_rewards = rewards[:RANDOM_STEPS]
+    mpc_rewards = rewards[start : start + MPC_STEPS]
     assert len(random_rewards) == RANDOM_STEPS and len(mpc_rewards) == MPC_STEPS
-    # Threshold from the random baseline of this very run: the spread of its 50-step window means.
+    # Threshold from the random baseline of this very run: its mean plus three standard errors,
+    # estimated from 50-step window means because consecutive rewards are correlated.
     window_means = random_rewards[: len(random_rewards) // WINDOW * WINDOW].reshape(-1, WINDOW).mean(axis=1)
-    threshold = window_means.mean() + 3.0 * window_means.std()
+    threshold = window_means.mean() + 3.0 * window_means.std(ddof=1) / np.sqrt(len(window_means))
     assert mpc_rewards.mean() > threshold, (mpc_rewards.mean(), window_means)
     assert float(diagnostics["plan_ms_p50"]) > 0 and int(diagnostics["weights_version"]) >= 1

@@ -8,8 +8,8 @@ gn_model:
     data_dir: data/gn_model   # transition buffer + checkpoint; survives restarts
     train_every: 2000         # new transitions between retrainings
     epochs_per_update: 30     # epochs of every (re)training
-    batch_size: 64
-    learning_rate: 0.002
+    batch_size: 0             # 0: the preset's (gn_best 64)
+    learning_rate: 0.0        # 0: the preset's (gn_best 2e-3, cosine)
     init_weights: ""          # checkpoint to fine-tune from ("": data_dir's checkpoint, else from scratch)
     seed: 0
     preset: ""                # "" = the architecture's default; paper | gn_best | mlp | mlp_tuned | mlp_paper

@@ -6,7 +6,14 @@ scripted gait), trains every preset on the same healthy data, and measures:
 * parameters, training throughput (training windows per second of gradient steps, i.e.
   transitions/s for one-step presets), inference time of ``predict_next`` on 1000 graphs;
 * one-step and H-step open-loop errors on held-out healthy episodes, zero-shot on a crippled
-  joint and on the ``blocks`` terrain, and after fine-tuning on 2,000 faulted transitions.
+  joint (strength 0: half_cheetah ``bthigh``, ant ``hip_1``) and on the ``blocks`` terrain, and
+  after fine-tuning a copy of each model (its preset's ``finetune`` settings, normaliser kept)
+  on 2,000 transitions of the faulted robot (other episodes than the test set's).
+
+Every data set has its own seed; episodes are 200 steps (or end earlier: ant termination, or
+leaving the block field). The H-step error starts from every 5th step of the held-out episodes
+and rolls the model open loop on the recorded actions. Timings are wall clock and depend on
+what else runs on the machine; ``--threads`` is 1 by default.
 
 Errors are reported two ways: ``norm`` = MSE over the state dimensions that vary, each divided by
 the variance of the true change over the same horizon on the held-out healthy data (1.0 = as bad
@@ -411,7 +418,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=defaults.threads)
     parser.add_argument("--device", default=defaults.device)
     parser.add_argument("--no-bfloat16", action="store_true", help="skip the bfloat16 planning-precision check")
-    parser.add_argument("--out", default=None, help="JSON report path (default runs/bench_model-<robot>-<time>.json)")
+    parser.add_argument(
+        "--out", default=None, help="JSON report path (default: runs/bench_model-<robot>-<time>.json in the repo)"
+    )
     args = parser.parse_args(argv)
     presets = tuple(p for p in args.presets.split(",") if p)
     for name in presets:
@@ -439,7 +448,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     report = run_benchmark(config)
     report["command"] = " ".join(["scripts/bench_model", *(argv if argv is not None else sys.argv[1:])])
-    out = args.out or os.path.join("runs", f"bench_model-{args.robot}-{time.strftime('%Y%m%d-%H%M%S')}.json")
+    runs = os.path.join(os.environ.get("GN_REPO", "."), "runs")
+    out = args.out or os.path.join(runs, f"bench_model-{args.robot}-{time.strftime('%Y%m%d-%H%M%S')}.json")
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     with open(out, "w", encoding="utf-8") as handle:
         json.dump(report, handle, indent=2, default=_json_default)

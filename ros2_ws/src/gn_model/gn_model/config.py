@@ -150,7 +150,7 @@ class TrainConfig:
         if self.epochs < 0 or self.batch_size < 1 or self.rollout_steps < 1:
             raise ValueError("epochs must be >= 0, batch_size and rollout_steps >= 1")
         if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
-            raise ValueError("learning_rate must be > 0")
+            raise ValueError("learning_rate must be >= 0 (0: the preset's)")
         if self.optimizer not in OPTIMIZERS:
             raise ValueError(f"unknown optimizer {self.optimizer!r}; valid: {', '.join(OPTIMIZERS)}")
         if self.loss not in LOSSES:
@@ -177,10 +177,10 @@ class ModelNodeConfig:
     """New transitions between two retrainings."""
     epochs_per_update: int = 30
     """Epochs of every (re)training (gn_best's value)."""
-    batch_size: int = 64
-    """Training batch size (gn_best's value)."""
-    learning_rate: float = 2e-3
-    """Training learning rate (gn_best's value; peak of its cosine schedule)."""
+    batch_size: int = 0
+    """Training batch size; 0: the preset's (gn_best 64), which its other settings were tuned with."""
+    learning_rate: float = 0.0
+    """Training learning rate (peak of a cosine schedule); 0: the preset's (gn_best 2e-3)."""
     init_weights: str = ""
     """Checkpoint file to fine-tune from ('' : start from the data_dir checkpoint, else from scratch)."""
     seed: int = 0
@@ -197,10 +197,10 @@ class ModelNodeConfig:
             raise ValueError(f"unknown architecture {self.architecture!r}; valid: {', '.join(ARCHITECTURES)}")
         if self.torch_threads < 1 or not self.flush_period > 0:
             raise ValueError("torch_threads must be >= 1 and flush_period > 0")
-        if self.train_every < 1 or self.epochs_per_update < 1 or self.batch_size < 1:
-            raise ValueError("train_every, epochs_per_update and batch_size must be >= 1")
-        if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
-            raise ValueError("learning_rate must be > 0")
+        if self.train_every < 1 or self.epochs_per_update < 1 or self.batch_size < 0:
+            raise ValueError("train_every and epochs_per_update must be >= 1, batch_size >= 0")
+        if not (math.isfinite(self.learning_rate) and self.learning_rate >= 0):
+            raise ValueError("learning_rate must be >= 0 (0: the preset's)")
         if not self.data_dir:
             raise ValueError("data_dir must not be empty")
 

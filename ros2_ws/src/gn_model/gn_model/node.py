@@ -45,8 +45,8 @@ class ModelNode(Node):
             ranges={
                 "train_every": (1, 10**9),
                 "epochs_per_update": (1, 10**6),
-                "batch_size": (1, 10**6),
-                "learning_rate": (1e-8, 10.0),
+                "batch_size": (0, 10**6),
+                "learning_rate": (0.0, 10.0),
                 "seed": (0, 2**31 - 1),
                 "torch_threads": (1, 256),
                 "flush_period": (0.01, 60.0),
@@ -62,8 +62,8 @@ class ModelNode(Node):
         self.train_config = dataclasses.replace(
             self.preset.train,
             epochs=config.epochs_per_update,
-            batch_size=config.batch_size,
-            learning_rate=config.learning_rate,
+            batch_size=config.batch_size or self.preset.train.batch_size,
+            learning_rate=config.learning_rate or self.preset.train.learning_rate,
             seed=config.seed,
         )
         self.checkpoint_path = os.path.join(config.data_dir, CHECKPOINT_NAME)

@@ -17,9 +17,12 @@ gn_best    gn    The GN we measured best for its planning cost (``scripts/bench_
                  one-hot node and joint ids (0.136 -> 0.10 / 0.74 -> 0.33), (64,) hidden layers
                  (32: 0.15 / 0.48, 128: 0.058 / 0.24 at 2.5x the inference cost), batch 64 instead of
                  256 (0.10 -> 0.053 / 0.33 -> 0.24), a wide f_g (it runs once per graph, so it is
-                 cheap: -> 0.046 / 0.21), Adam with a cosine schedule, 30 epochs. Tried and not kept:
-                 LayerNorm, two hidden layers, input noise 0.02 (no gain), a 2- or 3-step loss (15-step
-                 error -1%..-12% but one-step worse and 2-3x the training time).
+                 cheap: -> 0.046 / 0.21), Adam with a cosine schedule, 30 epochs, standardised inputs
+                 clamped to +-10 (no change in distribution; on an episode that falls off the block
+                 field the 15-step error drops from 1.4e4 to 19: the GN extrapolates badly; +-5 gives
+                 1.05 there but 0.24 instead of 0.21 in distribution). Tried and not kept: LayerNorm,
+                 two hidden layers, input noise 0.02 (no gain), a 2- or 3-step loss (15-step error
+                 -1%..-12% but one-step worse and 2-3x the training time).
 mlp        mlp   Nagabandi et al. 2017: concat(state, action) -> delta, (512, 512) ReLU, inputs and
                  targets standardised, Adam 1e-3, batch 512, 60 epochs, one-step MSE. Gets the same
                  root-relative x/y as gn_best (Nagabandi's Gym observations leave out the root x too).
@@ -79,7 +82,7 @@ PRESETS: dict[str, Preset] = {
         "gn_best",
         ModelConfig(
             architecture="gn",
-            features=FeatureConfig(normalise=True, relative_positions=True, node_ids=True, joint_ids=True),
+            features=FeatureConfig(normalise=True, relative_positions=True, node_ids=True, joint_ids=True, clip=10.0),
             gn=GNConfig(
                 hidden=(64,),
                 edge_latent=64,

@@ -9,3 +9,4 @@ gn_mpc:
     random_steps: 0            # uniform random actions for the first N steps of the run
     device: cpu                # torch device of the planner and the learned model
     seed: 0
+    torch_threads: 1           # planning threads; 1 leaves a core to the simulator and the training thread

@@ -8,8 +8,9 @@ few minutes on 2 CPU cores; results go to a JSON file and a printed table. Secti
    planner x model; CEM/MPPI evaluate K sequences per iteration. The learned models are gn_model's presets with
    untrained weights (the cost of a forward pass does not depend on the weights): ``gn`` = the GN preset gn_model
    measured best (``gn_best``), ``gn128`` = the naive baseline GN of the project's first measurement (hidden
-   (128, 128), latents 128: about 55 GFLOP per plan), ``mlp`` = the (512, 512) MLP. Ratios are to ``gn128`` (and
-   to a naive objective loop) measured in the same run.
+   (128, 128), latents 128: about 55 GFLOP per plan; timed with random shooting only), ``mlp`` = the (512, 512)
+   MLP. ``vs gn128`` = time / (gn128's time per evaluated sequence x evaluations), measured in the same run; the
+   optimised objective is also compared with a naive rollout loop.
 2. sweep: random shooting time over K (at H) and over H (at K), per model.
 3. profile: torch.profiler of one GN plan (top operators), cProfile of one oracle plan, and the split of a plan
    into model steps / reward / planner sampling.
@@ -228,6 +229,8 @@ class Bench:
             factory = self.objective_factory(model_name)
             repeats = max(2, config.repeats // 2) if model_name == "oracle" else config.repeats
             for planner_name in config.planners:
+                if model_name == "gn128" and planner_name != "random_shooting":
+                    continue  # the naive baseline: one objective call per plan is enough for the model ratio
                 planner = _planner(
                     planner_name, config.candidates, config.horizon, config.iterations, self.low, self.high, config.seed
                 )
@@ -235,10 +238,12 @@ class Bench:
                 evaluations = planner.plan(factory(self.state_np)).evaluations
                 rows.append({"model": model_name, "planner": planner_name, "evaluations": evaluations, **timing})
                 print(f"  headline {model_name:7s} {planner_name:16s} {timing['median_ms']:9.1f} ms", flush=True)
-        baseline = {r["planner"]: r["median_ms"] for r in rows if r["model"] == "gn128"}
-        for row in rows:
-            if row["planner"] in baseline:
-                row["ratio_to_gn128"] = row["median_ms"] / baseline[row["planner"]]
+        # Ratio to the naive GN's cost per evaluated sequence (its random-shooting plan evaluates K of them).
+        naive_rows = [r for r in rows if r["model"] == "gn128"]
+        if naive_rows:
+            per_sequence = naive_rows[0]["median_ms"] / naive_rows[0]["evaluations"]
+            for row in rows:
+                row["ratio_to_gn128"] = row["median_ms"] / (per_sequence * row["evaluations"])
         gflop = {}
         for name, model in self.models.items():
             gflop[name] = model_gflop_per_plan(model, self.state, config.candidates, config.horizon)

@@ -29,6 +29,10 @@ class MPCConfig:
     """Torch device of the planner and the learned model (``cpu``, ``cuda``, ``cuda:1``)."""
     seed: int = 0
     """Seed of the planner's generator and of the random actions."""
+    torch_threads: int = 1
+    """Torch CPU threads for planning. 1 by default: on a machine shared with the simulator and the
+    training thread, a 2-thread pool stalls at its barriers whenever one core is taken (p99 plan times
+    of seconds were measured that way)."""
 
     def __post_init__(self) -> None:
         from gn_mpc.planners import PLANNERS  # local: keeps the config importable on its own
@@ -45,5 +49,7 @@ class MPCConfig:
             raise ValueError(f"iterations must be >= 1, got {self.iterations}")
         if self.random_steps < 0:
             raise ValueError(f"random_steps must be >= 0, got {self.random_steps}")
+        if self.torch_threads < 1:
+            raise ValueError(f"torch_threads must be >= 1, got {self.torch_threads}")
         if self.seed < 0:
             raise ValueError(f"seed must be >= 0, got {self.seed}")

@@ -44,10 +44,12 @@ class MPCNode(Node):
                 "iterations": (1, 1000),
                 "random_steps": (0, 10**9),
                 "seed": (0, 2**31 - 1),
+                "torch_threads": (1, 256),
             },
             choices={"planner": PLANNERS, "model": MODELS},
         )
         self.device = torch.device(self.config.device)
+        torch.set_num_threads(self.config.torch_threads)
         if self.device.type == "cuda" and not torch.cuda.is_available():
             raise ValueError(f"device {self.config.device!r} requested but CUDA is not available")
         self.rng = np.random.default_rng(self.config.seed)

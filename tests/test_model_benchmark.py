@@ -1,0 +1,40 @@
+"""scripts/bench_model end to end on a tiny budget (report structure, table, JSON file)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+
+from gn_model.benchmark import collect_transitions, error_scales, evaluate, main
+
+
+def test_tiny_benchmark_writes_a_complete_report(tmp_path, capsys) -> None:
+    out = tmp_path / "bench.json"
+    arguments = [
+        "--train-transitions", "400", "--test-transitions", "200", "--finetune-transitions", "200",
+        "--episode-steps", "100", "--epochs", "1", "--finetune-epochs", "1", "--presets", "gn_best,mlp",
+        "--horizon", "5", "--out", str(out),
+    ]  # fmt: skip
+    assert main(arguments) == 0
+    report = json.loads(out.read_text())
+    assert set(report["results"]) == {"zero_change", "gn_best", "mlp"}
+    entry = report["results"]["gn_best"]
+    for test in ("healthy", "cripple", "blocks"):
+        for horizon in ("one_step", "5_step"):
+            assert math.isfinite(entry["zero_shot"][test][horizon]["norm"])
+    assert set(entry["fine_tuned"]) == {"cripple", "blocks"}
+    assert entry["parameters"] > 0 and entry["inference_ms_1000"]["median"] > 0
+    assert entry["train"]["transitions_per_second"] > 0
+    printed = capsys.readouterr().out
+    assert "gn_best" in printed and "zero-change" in printed and str(out) in printed
+
+
+def test_zero_change_baseline_scores_about_one_on_its_own_scale() -> None:
+    data = collect_transitions("half_cheetah", 600, seed=3, episode_steps=100, policy="random")
+    scales = error_scales(data, 5)
+    baseline = evaluate(None, data, scales)
+    # No change misses the whole change: MSE = variance + mean^2 >= variance, close for small means.
+    assert 0.95 < baseline["one_step"]["norm"] < 1.5
+    assert np.isclose(baseline["one_step"]["rmse"], np.sqrt(np.mean(np.square(data.deltas))))
