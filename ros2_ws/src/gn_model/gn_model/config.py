@@ -150,7 +150,7 @@ class TrainConfig:
         if self.epochs < 0 or self.batch_size < 1 or self.rollout_steps < 1:
             raise ValueError("epochs must be >= 0, batch_size and rollout_steps >= 1")
         if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
-            raise ValueError("learning_rate must be >= 0 (0: the preset's)")
+            raise ValueError("learning_rate must be > 0")
         if self.optimizer not in OPTIMIZERS:
             raise ValueError(f"unknown optimizer {self.optimizer!r}; valid: {', '.join(OPTIMIZERS)}")
         if self.loss not in LOSSES:
