@@ -56,6 +56,9 @@ def test_sigkill_loses_only_unflushed_transitions(tmp_path) -> None:
     assert np.array_equal(data.actions, np.array([t[3] for t in expected]))
     assert np.array_equal(data.episodes, np.array([t[0] for t in expected]))
     assert buffer.next_episode_id == 5
+    train, validation = buffer.split(0.4, seed=0)
+    assert len(train) + len(validation) == 50 and len(validation) % 10 == 0 and len(validation) > 0
+    assert not set(train.episodes) & set(validation.episodes)
 
     # The reopened buffer appends to a new segment; a clean close loses nothing.
     for i in range(60, 70):

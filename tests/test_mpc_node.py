@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 import rclpy
 from ros_helpers import Probe, spin_until, start_node, stop_node
+from std_srvs.srv import Trigger
 
-RANDOM_STEPS = 1500
-MPC_STEPS = 200
+RANDOM_STEPS = 3000
+MPC_STEPS = 300
 WINDOW = 50
 
 
@@ -36,13 +37,21 @@ def test_mpc_on_learned_model_runs_forward_faster_than_random(tmp_path, ros_cont
     model = start_node(
         "gn_model",
         "model_node",
-        {"data_dir": str(tmp_path / "data"), "train_every": RANDOM_STEPS, "epochs_per_update": 20, "torch_threads": 1},
+        # The MLP: with this short budget (3000 random transitions) it controls better than the GN,
+        # whose MPC was measured only marginally better than random here (see docs/notes/issue-4.md).
+        {
+            "data_dir": str(tmp_path / "data"),
+            "architecture": "mlp",
+            "train_every": RANDOM_STEPS,
+            "epochs_per_update": 30,
+            "torch_threads": 1,
+        },
         tmp_path / "model.log",
     )
     mpc = start_node(
         "gn_mpc",
         "mpc_node",
-        {"planner": "cem", "candidates": 200, "horizon": 10, "iterations": 2, "random_steps": RANDOM_STEPS},
+        {"planner": "cem", "candidates": 300, "horizon": 10, "iterations": 3, "random_steps": RANDOM_STEPS},
         tmp_path / "mpc.log",
     )
     probe = Probe("mpc_probe")
@@ -55,6 +64,9 @@ def test_mpc_on_learned_model_runs_forward_faster_than_random(tmp_path, ros_cont
         assert spin_until(probe, lambda: bool(probe.weights), 180.0), (tmp_path / "model.log").read_text()[-2000:]
         # the MPC switches to planning once the first weights arrive: measure from there
         assert spin_until(probe, lambda: probe.diagnostic_values("gn_mpc").get("mode") == "mpc", 60.0)
+        # start the measured stretch from a fresh episode (random actions may have flipped the robot)
+        assert probe.call(Trigger, "gn_sim/reset", Trigger.Request()).success
+        assert spin_until(probe, lambda: probe.latest().step == 0, 10.0)
         start = len(_control_rewards(probe))
         assert spin_until(probe, lambda: reached(start + MPC_STEPS), 300.0), (tmp_path / "mpc.log").read_text()[-2000:]
         diagnostics = probe.diagnostic_values("gn_mpc")

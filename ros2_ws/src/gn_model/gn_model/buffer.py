@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gn_model.serialisation import write_atomically
-from gn_model.training import TransitionData
+from gn_model.training import TransitionData, split_by_episode
 
 MAGIC = b"GNBUF1\n"
 SEGMENT_PATTERN = "transitions-*.gnbuf"
@@ -144,6 +144,13 @@ class TransitionBuffer:
                 empty = np.zeros((0, dims[0]))
                 return TransitionData.from_arrays([], [], empty, np.zeros((0, dims[1])), empty.copy())
             return TransitionData(*(self._arrays[name][: self._count].copy() for name in _FIELDS))
+
+    def split(self, validation_fraction: float, seed: int) -> tuple[TransitionData, TransitionData]:
+        """Snapshot split into (train, validation) by whole episodes (:func:`split_by_episode`,
+        the split the :class:`gn_model.training.Trainer` uses with the same fraction and seed)."""
+        data = self.snapshot()
+        train, validation = split_by_episode(data.episodes, validation_fraction, seed, data.steps)
+        return data.subset(train), data.subset(validation)
 
     def disk_count(self) -> int:
         """Complete records in this buffer's segment files on disk (== len after a flush)."""

@@ -19,6 +19,7 @@ import torch
 from diagnostic_msgs.msg import DiagnosticArray
 from gn_interfaces.msg import ModelWeights, RobotState
 from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
@@ -31,9 +32,10 @@ from gn_model.serialisation import load_checkpoint, model_to_bytes, save_checkpo
 from gn_model.training import BackgroundTraining, TrainProgress
 from gn_sim.messages import state_vector_from_msg
 from gn_sim.robots import topology_from_mjcf
-from gn_sim.ros_tools import DIAGNOSTICS_QOS, LATCHED_QOS, STATE_QOS, declare_config, diagnostics, spin_node
+from gn_sim.ros_tools import DIAGNOSTICS_QOS, LATCHED_QOS, declare_config, diagnostics, spin_node
 
 CHECKPOINT_NAME = "checkpoint.pt"
+STATE_BUFFER_QOS = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 
 
 class ModelNode(Node):
@@ -84,7 +86,8 @@ class ModelNode(Node):
 
         self.weights_pub = self.create_publisher(ModelWeights, "gn_model/weights", LATCHED_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, "diagnostics", DIAGNOSTICS_QOS)
-        self.create_subscription(RobotState, "gn_sim/state", self.on_state, STATE_QOS)
+        # A deep queue: the training thread shares the GIL, and no transition may be dropped.
+        self.create_subscription(RobotState, "gn_sim/state", self.on_state, STATE_BUFFER_QOS)
         self.create_subscription(String, "gn_sim/robot_description", self.on_description, LATCHED_QOS)
         self.create_service(Trigger, "gn_model/save", self.on_save)
         self.create_timer(config.flush_period, self.buffer.flush)

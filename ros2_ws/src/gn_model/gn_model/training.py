@@ -242,6 +242,7 @@ class Trainer:
                 scheduler.step()
                 total += float(loss.detach()) * len(windows)
                 count += len(windows)
+                time.sleep(0)  # hand the GIL to other threads (a node's executor) after every step
                 if stop is not None and stop.is_set():
                     break
             step_seconds += time.perf_counter() - epoch_start
