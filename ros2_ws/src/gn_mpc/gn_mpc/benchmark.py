@@ -86,6 +86,8 @@ class BenchConfig:
     """Training epochs of those models."""
     threads: int = 2
     """torch intra-op threads and oracle rollout threads."""
+    device: str = "cpu"
+    """Torch device of the learned models and the planners (the oracle always runs on the CPU)."""
     seed: int = 0
     """Seed of the state, the planners and the episodes."""
     output: str = "runs/bench_planning.json"
@@ -96,7 +98,7 @@ class BenchConfig:
 
 
 # --- models -----------------------------------------------------------------------------------
-def learned_model(name: str, topology: Any, seed: int = 0) -> torch.nn.Module:
+def learned_model(name: str, topology: Any, seed: int = 0, device: torch.device | str = "cpu") -> torch.nn.Module:
     """``gn`` (gn_model's best GN preset), ``gn128`` (the naive baseline GN) or ``mlp``, untrained, eval mode."""
     from gn_model.config import GNConfig
     from gn_model.graph import GraphStructure
@@ -104,9 +106,9 @@ def learned_model(name: str, topology: Any, seed: int = 0) -> torch.nn.Module:
     from gn_model.presets import build_model, resolve_preset
 
     if name == "gn":
-        model = build_model("gn", None, topology, seed=seed)
+        model = build_model("gn", None, topology, device=device, seed=seed)
     elif name == "mlp":
-        model = build_model("mlp", None, topology, seed=seed)
+        model = build_model("mlp", None, topology, device=device, seed=seed)
     elif name == "gn128":
         base = resolve_preset("gn").model
         config = dataclasses.replace(
@@ -114,7 +116,7 @@ def learned_model(name: str, topology: Any, seed: int = 0) -> torch.nn.Module:
         )
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
-            model = ForwardModel(config, GraphStructure.from_topology(topology))
+            model = ForwardModel(config, GraphStructure.from_topology(topology), device)
     else:
         raise ValueError(f"unknown learned model {name!r}; valid: {', '.join(LEARNED_MODELS)}")
     return model.eval()
@@ -126,7 +128,7 @@ def model_gflop_per_plan(model: DynamicsModel, state: torch.Tensor, candidates: 
 
     action_dim = int(getattr(model, "action_dim", 0)) or 1
     with FlopCounterMode(display=False) as counter, torch.inference_mode():
-        model.predict_next(state.expand(candidates, -1), torch.zeros(candidates, action_dim))
+        model.predict_next(state.expand(candidates, -1), torch.zeros(candidates, action_dim, device=state.device))
     return counter.get_total_flops() * horizon / 1e9
 
 
@@ -137,8 +139,8 @@ def naive_objective(model: DynamicsModel, reward: TaskReward, state: torch.Tenso
     def objective(actions: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():
             current = state.repeat(actions.shape[0], 1)
-            total = torch.zeros(actions.shape[0])
-            alive = torch.ones(actions.shape[0], dtype=torch.bool)
+            total = torch.zeros(actions.shape[0], device=state.device)
+            alive = torch.ones(actions.shape[0], dtype=torch.bool, device=state.device)
             for t in range(actions.shape[1]):
                 following = model.predict_next(current, actions[:, t])
                 step = reward(current, actions[:, t], following)
@@ -182,8 +184,11 @@ def calibration_ms() -> float:
     return _timed(work, 7)["median_ms"]
 
 
-def _planner(name: str, candidates: int, horizon: int, iterations: int, low, high, seed: int) -> Planner:
-    return make_planner(name, planner_config(name, horizon, candidates, iterations), low, high, seed=seed)
+def _planner(
+    name: str, candidates: int, horizon: int, iterations: int, low, high, seed: int, device: torch.device
+) -> Planner:
+    config = planner_config(name, horizon, candidates, iterations)
+    return make_planner(name, config, low, high, seed=seed, device=device)
 
 
 class Bench:
@@ -197,7 +202,8 @@ class Bench:
         for _ in range(20):  # a moving robot, not the rest pose
             self.sim.step(rng.uniform(-1, 1, self.sim.topology.action_dim))
         self.state_np = self.sim.last.state
-        self.state = torch.tensor(self.state_np, dtype=torch.float32)
+        self.device = torch.device(config.device)
+        self.state = torch.tensor(self.state_np, dtype=torch.float32, device=self.device)
         self.reward = make_task_reward(config.robot, self.sim.dt)
         self.low, self.high = self.sim.action_low, self.sim.action_high
         self.oracle = OracleModel(self.sim.mjcf, OracleConfig(threads=config.threads))
@@ -205,7 +211,7 @@ class Bench:
         self.notes: list[str] = []
         try:
             for name in LEARNED_MODELS:
-                self.models[name] = learned_model(name, self.sim.topology, seed=config.seed)
+                self.models[name] = learned_model(name, self.sim.topology, seed=config.seed, device=self.device)
         except ImportError as error:  # gn_model not importable: learned models are skipped
             self.notes.append(f"gn_model unavailable ({error}); learned models skipped")
         self.results: dict[str, Any] = {"config": dataclasses.asdict(config), "notes": self.notes}
@@ -216,7 +222,7 @@ class Bench:
             return lambda state: self.oracle.objective(state)
         model = self.models[model_name]
         objective_config = ObjectiveConfig(chunk_size=self.config.chunk_size)
-        return lambda state: build_objective(model, self.reward, state, objective_config)
+        return lambda state: build_objective(model, self.reward, state, objective_config, device=self.device)
 
     def available(self, names: tuple[str, ...]) -> list[str]:
         return [name for name in names if name == "oracle" or name in self.models]
@@ -232,7 +238,14 @@ class Bench:
                 if model_name == "gn128" and planner_name != "random_shooting":
                     continue  # the naive baseline: one objective call per plan is enough for the model ratio
                 planner = _planner(
-                    planner_name, config.candidates, config.horizon, config.iterations, self.low, self.high, config.seed
+                    planner_name,
+                    config.candidates,
+                    config.horizon,
+                    config.iterations,
+                    self.low,
+                    self.high,
+                    config.seed,
+                    self.device,
                 )
                 timing = _timed(lambda p=planner, f=factory: p.plan(f(self.state_np)), repeats)
                 evaluations = planner.plan(factory(self.state_np)).evaluations
@@ -250,7 +263,7 @@ class Bench:
         naive = {}
         for name in ("gn", "mlp"):
             if name in self.models:
-                actions = torch.rand(config.candidates, config.horizon, len(self.low)) * 2 - 1
+                actions = torch.rand(config.candidates, config.horizon, len(self.low), device=self.device) * 2 - 1
                 optimised = build_objective(
                     self.models[name], self.reward, self.state, ObjectiveConfig(config.chunk_size)
                 )
@@ -274,7 +287,9 @@ class Bench:
         for model_name in models:
             factory = self.objective_factory(model_name)
             for candidates, horizon in points:
-                planner = _planner("random_shooting", candidates, horizon, 1, self.low, self.high, config.seed)
+                planner = _planner(
+                    "random_shooting", candidates, horizon, 1, self.low, self.high, config.seed, self.device
+                )
                 repeats = max(2, config.repeats // 2) if model_name == "oracle" else config.repeats
                 timing = _timed(lambda p=planner, f=factory: p.plan(f(self.state_np)), repeats)
                 rows.append(
@@ -296,7 +311,7 @@ class Bench:
     def profile(self) -> None:
         config = self.config
         result: dict[str, Any] = {}
-        actions = torch.rand(config.candidates, config.horizon, len(self.low)) * 2 - 1
+        actions = torch.rand(config.candidates, config.horizon, len(self.low), device=self.device) * 2 - 1
         if "gn" in self.models:
             objective = build_objective(self.models["gn"], self.reward, self.state, ObjectiveConfig(config.chunk_size))
             objective(actions)
@@ -351,8 +366,8 @@ class Bench:
                 for t in range(config.horizon):
                     self.reward(states, steps[t], states)
 
-        planner = _planner("random_shooting", config.candidates, config.horizon, 1, self.low, self.high, 0)
-        zero = torch.zeros(config.candidates)
+        planner = _planner("random_shooting", config.candidates, config.horizon, 1, self.low, self.high, 0, self.device)
+        zero = torch.zeros(config.candidates, device=self.device)
         return {
             "model_steps_ms": _timed(model_only, config.repeats)["median_ms"],
             "reward_ms": _timed(reward_only, config.repeats)["median_ms"],
@@ -367,7 +382,14 @@ class Bench:
         if config.learned_steps > 0 and self.models:
             for name, model in self._trained_models().items():
                 objective_config = ObjectiveConfig(chunk_size=config.chunk_size)
-                models.append((name, lambda s, m=model, c=objective_config: build_objective(m, self.reward, s, c)))
+                models.append(
+                    (
+                        name,
+                        lambda s, m=model, c=objective_config: build_objective(
+                            m, self.reward, s, c, device=self.device
+                        ),
+                    )
+                )
         for model_name, factory in models:
             for budget in config.quality_budgets:
                 for planner_name in config.planners:
@@ -390,7 +412,9 @@ class Bench:
     def _episode(self, planner_name: str, candidates: int, iterations: int, factory) -> dict[str, Any]:
         config = self.config
         sim = Simulator(SimConfig(robot=config.robot, seed=config.seed + 1))
-        planner = _planner(planner_name, candidates, config.horizon, iterations, self.low, self.high, config.seed)
+        planner = _planner(
+            planner_name, candidates, config.horizon, iterations, self.low, self.high, config.seed, self.device
+        )
         total, seconds, cpu_seconds, predicted = 0.0, [], [], []
         for _ in range(config.quality_steps):
             start, cpu_start = time.perf_counter(), time.process_time()
@@ -398,7 +422,7 @@ class Bench:
             seconds.append(time.perf_counter() - start)
             cpu_seconds.append(time.process_time() - cpu_start)
             predicted.append(result.predicted_return)
-            step = sim.step(result.action.numpy())
+            step = sim.step(result.action.cpu().numpy())
             total += step.reward
             if step.terminated:
                 break
@@ -435,7 +459,7 @@ class Bench:
         data = TransitionData.from_arrays(episodes, steps, np.stack(states), np.stack(actions), np.stack(following))
         trained = {}
         for architecture in ("gn", "mlp"):
-            model = build_model(architecture, None, self.sim.topology, seed=config.seed)
+            model = build_model(architecture, None, self.sim.topology, device=self.device, seed=config.seed)
             train = dataclasses.replace(resolve_preset(architecture).train, epochs=config.learned_epochs)
             started = time.perf_counter()
             fit = Trainer(model, train).fit(data)
