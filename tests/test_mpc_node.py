@@ -81,3 +81,35 @@ def test_mpc_node_runs_forward_faster_than_random(tmp_path, ros_context) -> None
     threshold = window_means.mean() + 3.0 * window_means.std(ddof=1) / np.sqrt(len(window_means))
     assert mpc_rewards.mean() > threshold, (mpc_rewards.mean(), window_means)
     assert float(diagnostics["plan_ms_p50"]) > 0 and diagnostics["mode"] == "mpc"
+
+
+def test_mpc_node_waits_for_the_action_subscribers_it_was_told_of(tmp_path, ros_context) -> None:  # noqa: ANN001
+    from gn_interfaces.msg import Action, RobotState
+    from rclpy.node import Node
+
+    from gn_sim.ros_tools import ACTION_QOS, STATE_QOS
+
+    sim = start_node("gn_sim", "sim_node", {"action_timeout": 0.2}, tmp_path / "sim.log")
+    mpc = start_node(
+        "gn_mpc",
+        "mpc_node",
+        {"action_subscribers": 2, "subscriber_timeout": 120.0, "candidates": 10, "horizon": 2},
+        tmp_path / "mpc.log",
+    )
+    watcher = Node("gate_watcher")
+    states: list[RobotState] = []
+    actions: list[Action] = []
+    watcher.create_subscription(RobotState, "gn_sim/state", states.append, STATE_QOS)
+    try:
+        assert spin_until(watcher, lambda: len(states) >= 5, 60.0)  # the controller has had time to match the sim
+        assert spin_until(watcher, lambda: "waiting for 2 subscriber" in (tmp_path / "mpc.log").read_text(), 30.0)
+        spin_until(watcher, lambda: False, 2.0)
+        assert {s.step for s in states} == {0}, "the controller acted with only the simulator subscribed"
+        # the second subscriber of gn_mpc/action (a recorder, say) opens the gate
+        watcher.create_subscription(Action, "gn_mpc/action", actions.append, ACTION_QOS)
+        assert spin_until(watcher, lambda: max(s.step for s in states) >= 10, 60.0), (tmp_path / "mpc.log").read_text()
+        assert actions and actions[0].step == 0  # the first action recorded is the one for step 0
+    finally:
+        watcher.destroy_node()
+        for process in (mpc, sim):
+            stop_node(process)

@@ -65,6 +65,8 @@ def test_run_stack_end_to_end(tmp_path: Path) -> None:
     assert summary["topics"]["/gn_sim/state"]["count"] >= 140
     for topic in ("/gn_sim/robot_description", "/gn_sim/faults", "/joint_states", "/clock", "/gn_mpc/action"):
         assert summary["topics"][topic]["count"] >= 1, topic
+    # the controller waited for the recorder: (nearly) every stepped state has its recorded action
+    assert summary["topics"]["/gn_mpc/action"]["count"] >= 0.9 * summary["topics"]["/gn_sim/state"]["count"]
     events = summary["faults"]
     kinds = [e["kind"] for e in events]
     assert kinds == ["onset", "onset", "relief", "relief"], events  # cripple, kick, kick over, clear

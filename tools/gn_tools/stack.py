@@ -180,7 +180,13 @@ def run_stack(
     if loaded is not None and len(loaded) and not Path(loaded.source).is_file():
         raise ValueError("run_stack needs a schedule that comes from a file (load_schedule) to pass to the runner")
     parsed = [o if isinstance(o, Override) else parse_override(o) for o in overrides]
-    merged_node_params(config, parsed)  # every parameter problem before anything is created
+    merged = merged_node_params(config, parsed)  # every parameter problem before anything is created
+    if "gn_mpc" in merged and "action_subscribers" not in config.params.get("gn_mpc", {}):
+        if not any(o.name == "action_subscribers" for o in parsed):
+            # The controller's first action waits for the simulator and the recorder: DDS discovery of a
+            # new process takes up to seconds, and a fast lockstep run would step without them otherwise.
+            expected = int("gn_sim" in merged) + int(bool(config.record))
+            parsed.append(Override("gn_mpc", "action_subscribers", expected))
     if run_dir is None:
         run_dir = Path(tempfile.mkdtemp(prefix="gn_dry_run_")) if dry_run else timestamped(RUNS, "run_")
     run_dir = Path(run_dir)

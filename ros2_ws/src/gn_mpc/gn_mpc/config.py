@@ -33,6 +33,12 @@ class MPCConfig:
     """Torch CPU threads for planning. 1 by default: on a machine shared with the simulator and the
     training thread, a 2-thread pool stalls at its barriers whenever one core is taken (p99 plan times
     of seconds were measured that way)."""
+    action_subscribers: int = 0
+    """Before the first action, wait until this many subscriptions match ``gn_mpc/action`` (the
+    simulator, plus a recorder: then a bag holds every action from the first). 0: act at once.
+    ``scripts/launch`` sets it for the nodes and tools it starts."""
+    subscriber_timeout: float = 30.0
+    """Seconds to wait for ``action_subscribers``; then act anyway, with a warning."""
 
     def __post_init__(self) -> None:
         from gn_mpc.planners import PLANNERS  # local: keeps the config importable on its own
@@ -51,5 +57,9 @@ class MPCConfig:
             raise ValueError(f"random_steps must be >= 0, got {self.random_steps}")
         if self.torch_threads < 1:
             raise ValueError(f"torch_threads must be >= 1, got {self.torch_threads}")
+        if self.action_subscribers < 0:
+            raise ValueError(f"action_subscribers must be >= 0, got {self.action_subscribers}")
+        if not self.subscriber_timeout >= 0:
+            raise ValueError(f"subscriber_timeout must be >= 0, got {self.subscriber_timeout}")
         if self.seed < 0:
             raise ValueError(f"seed must be >= 0, got {self.seed}")

@@ -45,6 +45,8 @@ class MPCNode(Node):
                 "random_steps": (0, 10**9),
                 "seed": (0, 2**31 - 1),
                 "torch_threads": (1, 256),
+                "action_subscribers": (0, 1000),
+                "subscriber_timeout": (0.0, 3600.0),
             },
             choices={"planner": PLANNERS, "model": MODELS},
         )
@@ -75,6 +77,8 @@ class MPCNode(Node):
         self.control_dt = DEFAULT_DT
         self.reward: TaskReward | None = None
         self.used_version = 0
+        self.gate_started: float | None = None
+        self.gate_open = self.config.action_subscribers == 0
 
         self.action_pub = self.create_publisher(Action, "gn_mpc/action", ACTION_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, "diagnostics", DIAGNOSTICS_QOS)
@@ -150,10 +154,40 @@ class MPCNode(Node):
                 msg, self.pending = self.pending, None
             if msg is None:
                 continue
+            if not self.gate_open and not self._subscribers_ready():
+                with self.lock:  # keep the state for when the gate opens, unless a newer one came
+                    self.pending = self.pending or msg
+                time.sleep(0.02)
+                self.wake.set()
+                continue
             try:
                 self.answer(msg)
             except Exception as error:  # one bad state must not stop the controller
+                if not self.context.ok():
+                    return  # shutting down (SIGTERM): the publisher is gone, nothing to report
                 self.get_logger().error(f"planning failed for {msg.episode}/{msg.step}: {error!r}")
+
+    def _subscribers_ready(self) -> bool:
+        """True once ``action_subscribers`` subscriptions match (or the wait timed out)."""
+        matched = self.action_pub.get_subscription_count()
+        now = time.monotonic()
+        if self.gate_started is None:
+            self.gate_started = now
+        if matched < self.config.action_subscribers and now == self.gate_started:
+            self.get_logger().info(
+                f"waiting for {self.config.action_subscribers} subscriber(s) of gn_mpc/action before acting "
+                f"({matched} matched)"
+            )
+        if matched >= self.config.action_subscribers:
+            self.get_logger().info(f"{matched} subscriber(s) of gn_mpc/action matched after {now - self.gate_started:.2f} s")
+            self.gate_open = True
+        elif now - self.gate_started > self.config.subscriber_timeout:
+            self.get_logger().warning(
+                f"only {matched} of {self.config.action_subscribers} subscriber(s) of gn_mpc/action after "
+                f"{self.config.subscriber_timeout:g} s; acting anyway"
+            )
+            self.gate_open = True
+        return self.gate_open
 
     def answer(self, msg: RobotState) -> None:
         key = (int(msg.episode), int(msg.step))
