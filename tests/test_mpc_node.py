@@ -1,12 +1,12 @@
-"""sim_node and mpc_node as processes in lockstep: the MPC node plans and beats random actions.
+"""The nodes as processes in lockstep: the MPC node plans and beats random actions.
 
-The node plans on the oracle model here (true MuJoCo rollouts rebuilt from
-``gn_sim/robot_description``), which makes the check deterministic enough for CI. The same check
-on a model learned online within a test's budget was measured to be only marginally better than
-random and flaky (docs/notes/issue-4.md), so it is not part of the suite yet.
+Once on the oracle model (true MuJoCo rollouts rebuilt from ``gn_sim/robot_description``) and once
+on the GN that model_node trains online from the random phase.
 """
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,6 +16,8 @@ from std_srvs.srv import Trigger
 
 RANDOM_STEPS = 400
 MPC_STEPS = 100
+LEARNED_RANDOM_STEPS = 10000
+LEARNED_MPC_STEPS = 150
 WINDOW = 50
 
 
@@ -38,7 +40,32 @@ def _control_rewards(probe) -> list[float]:  # noqa: ANN001
     return rewards
 
 
-def test_mpc_node_runs_forward_faster_than_random(tmp_path, ros_context) -> None:  # noqa: ANN001
+def _beats_random(probe, random_steps: int, mpc_steps: int, log: Path, timeout: float) -> tuple[float, float]:  # noqa: ANN001
+    """Spin through the random phase and ``mpc_steps`` planned steps from a fresh episode.
+
+    Returns (mean reward of the planned steps, threshold): the threshold is the mean reward of the
+    random phase plus three standard errors, estimated from 50-step window means because consecutive
+    rewards are correlated. The random phase is what the probe received until the controller switched
+    to planning (at most ``random_steps`` rewards; in a fast lockstep phase on a loaded machine the
+    probe may miss some, which leaves every one it got a sample of the random policy).
+    """
+    assert spin_until(probe, lambda: probe.diagnostic_values("gn_mpc").get("mode") == "mpc", timeout), log.read_text()[
+        -2000:
+    ]
+    random_rewards = np.array(_control_rewards(probe)[:random_steps])
+    # start the measured stretch from a fresh episode (random actions may have flipped the robot)
+    assert probe.call(Trigger, "gn_sim/reset", Trigger.Request()).success
+    assert spin_until(probe, lambda: probe.latest().step == 0, 10.0)
+    start = len(_control_rewards(probe))
+    assert spin_until(probe, lambda: len(_control_rewards(probe)) >= start + mpc_steps, 300.0), log.read_text()[-2000:]
+    mpc_rewards = np.array(_control_rewards(probe)[start : start + mpc_steps])
+    assert len(random_rewards) >= 4 * WINDOW and len(mpc_rewards) == mpc_steps
+    window_means = random_rewards[: len(random_rewards) // WINDOW * WINDOW].reshape(-1, WINDOW).mean(axis=1)
+    threshold = window_means.mean() + 3.0 * window_means.std(ddof=1) / np.sqrt(len(window_means))
+    return float(mpc_rewards.mean()), float(threshold)
+
+
+def test_mpc_node_on_the_oracle_runs_forward_faster_than_random(tmp_path, ros_context) -> None:  # noqa: ANN001
     sim = start_node("gn_sim", "sim_node", {"seed": 3}, tmp_path / "sim.log")
     mpc = start_node(
         "gn_mpc",
@@ -55,32 +82,61 @@ def test_mpc_node_runs_forward_faster_than_random(tmp_path, ros_context) -> None
     )
     probe = Probe("mpc_probe")
     try:
-
-        def reached(global_step: int) -> bool:
-            return len(_control_rewards(probe)) >= global_step
-
-        assert spin_until(probe, lambda: reached(RANDOM_STEPS), 180.0), (tmp_path / "mpc.log").read_text()[-2000:]
-        assert spin_until(probe, lambda: probe.diagnostic_values("gn_mpc").get("mode") == "mpc", 60.0)
-        # start the measured stretch from a fresh episode (random actions may have flipped the robot)
-        assert probe.call(Trigger, "gn_sim/reset", Trigger.Request()).success
-        assert spin_until(probe, lambda: probe.latest().step == 0, 10.0)
-        start = len(_control_rewards(probe))
-        assert spin_until(probe, lambda: reached(start + MPC_STEPS), 300.0), (tmp_path / "mpc.log").read_text()[-2000:]
+        mpc_mean, threshold = _beats_random(probe, RANDOM_STEPS, MPC_STEPS, tmp_path / "mpc.log", 180.0)
         diagnostics = probe.diagnostic_values("gn_mpc")
     finally:
         probe.destroy_node()
         for process in (mpc, sim):
             stop_node(process)
-    rewards = np.array(_control_rewards(probe))
-    random_rewards = rewards[:RANDOM_STEPS]
-    mpc_rewards = rewards[start : start + MPC_STEPS]
-    assert len(random_rewards) == RANDOM_STEPS and len(mpc_rewards) == MPC_STEPS
-    # Threshold from the random baseline of this very run: its mean plus three standard errors,
-    # estimated from 50-step window means because consecutive rewards are correlated.
-    window_means = random_rewards.reshape(-1, WINDOW).mean(axis=1)
-    threshold = window_means.mean() + 3.0 * window_means.std(ddof=1) / np.sqrt(len(window_means))
-    assert mpc_rewards.mean() > threshold, (mpc_rewards.mean(), window_means)
+    assert mpc_mean > threshold, (mpc_mean, threshold)
     assert float(diagnostics["plan_ms_p50"]) > 0 and diagnostics["mode"] == "mpc"
+
+
+def test_mpc_node_on_the_online_learned_gn_runs_forward_faster_than_random(tmp_path, ros_context) -> None:  # noqa: ANN001
+    """The issue's check: sim, model and mpc nodes; the GN trained once on the random phase.
+
+    Offline with the same settings (uniform random transitions, 30 epochs, CEM K=200 H=10, 150 planned
+    steps), the GN's mean reward was +0.31 and +0.34 per step at 10000 transitions on the two seeds where
+    5000 transitions had been only level with random actions (-0.07, -0.02), against -0.08 and -0.43
+    for random actions (docs/notes/issue-4.md); 3000 transitions were not reliably better than random.
+    """
+    sim = start_node("gn_sim", "sim_node", {"seed": 3}, tmp_path / "sim.log")
+    model = start_node(
+        "gn_model",
+        "model_node",
+        {
+            "data_dir": str(tmp_path / "data"),
+            "architecture": "gn",
+            "train_every": LEARNED_RANDOM_STEPS,
+            "epochs_per_update": 30,
+        },
+        tmp_path / "model.log",
+    )
+    mpc = start_node(
+        "gn_mpc",
+        "mpc_node",
+        {
+            "planner": "cem",
+            "candidates": 200,
+            "horizon": 10,
+            "iterations": 2,
+            "random_steps": LEARNED_RANDOM_STEPS,
+        },
+        tmp_path / "mpc.log",
+    )
+    probe = Probe("mpc_probe")
+    try:
+        mpc_mean, threshold = _beats_random(
+            probe, LEARNED_RANDOM_STEPS, LEARNED_MPC_STEPS, tmp_path / "model.log", 900.0
+        )
+        diagnostics = probe.diagnostic_values("gn_mpc")
+    finally:
+        probe.destroy_node()
+        for process in (mpc, model, sim):
+            stop_node(process)
+    print(f"learned GN: MPC mean reward {mpc_mean:.3f}, random threshold {threshold:.3f}")
+    assert mpc_mean > threshold, (mpc_mean, threshold)
+    assert int(diagnostics["weights_version"]) >= 1 and diagnostics["mode"] == "mpc"
 
 
 def test_mpc_node_waits_for_the_action_subscribers_it_was_told_of(tmp_path, ros_context) -> None:  # noqa: ANN001
@@ -111,5 +167,42 @@ def test_mpc_node_waits_for_the_action_subscribers_it_was_told_of(tmp_path, ros_
         assert actions and actions[0].step == 0  # the first action recorded is the one for step 0
     finally:
         watcher.destroy_node()
+        for process in (mpc, sim):
+            stop_node(process)
+
+
+def test_mpc_node_with_wait_for_weights_acts_only_once_weights_arrive(tmp_path, ros_context) -> None:  # noqa: ANN001
+    import array
+
+    from gn_interfaces.msg import ModelWeights, RobotState
+    from rclpy.node import Node
+
+    from gn_model.benchmark import _structure_of
+    from gn_model.presets import build_model
+    from gn_model.serialisation import model_to_bytes
+    from gn_sim.ros_tools import LATCHED_QOS, STATE_QOS
+
+    sim = start_node("gn_sim", "sim_node", {"action_timeout": 0.2}, tmp_path / "sim.log")
+    mpc = start_node(
+        "gn_mpc",
+        "mpc_node",
+        {"wait_for_weights": True, "candidates": 10, "horizon": 2, "iterations": 1},
+        tmp_path / "mpc.log",
+    )
+    tester = Node("weights_tester")
+    states: list[RobotState] = []
+    tester.create_subscription(RobotState, "gn_sim/state", states.append, STATE_QOS)
+    weights_pub = tester.create_publisher(ModelWeights, "gn_model/weights", LATCHED_QOS)
+    try:
+        log = tmp_path / "mpc.log"
+        assert spin_until(tester, lambda: "waiting for the first gn_model/weights" in log.read_text(), 60.0)
+        spin_until(tester, lambda: False, 2.0)
+        assert states and {s.step for s in states} == {0}, "the controller acted without weights"
+        model = build_model("mlp", None, _structure_of("half_cheetah"), seed=0)
+        data = array.array("B", model_to_bytes(model))
+        weights_pub.publish(ModelWeights(version=1, architecture="mlp", robot="half_cheetah", data=data))
+        assert spin_until(tester, lambda: max(s.step for s in states) >= 5, 60.0), (tmp_path / "mpc.log").read_text()
+    finally:
+        tester.destroy_node()
         for process in (mpc, sim):
             stop_node(process)

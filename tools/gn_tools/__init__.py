@@ -7,6 +7,7 @@ Commands (``scripts/``; each runs ``python -m gn_tools.<module>`` with ``tools/`
 - ``scripts/fault``   -> :mod:`gn_tools.fault` (one-shot fault service calls, timed schedules)
 - ``scripts/record``  -> :mod:`gn_tools.recorder` (rosbag2 MCAP bags with rosbags)
 - ``scripts/analyze`` -> :mod:`gn_tools.analysis` (summary.json and plots from a bag)
+- ``scripts/experiment`` -> :mod:`gn_tools.experiments` (the paper's experiments as sequences of runs)
 
 Core modules (importable without rclpy) are listed in :data:`CORE_MODULES`; ``fault`` and
 ``recorder`` are the thin ROS parts.
@@ -23,5 +24,6 @@ CORE_MODULES = (
     "gn_tools.launcher",
     "gn_tools.stack",
     "gn_tools.analysis",
+    "gn_tools.experiments",
 )
 ROS_MODULES = ("gn_tools.fault", "gn_tools.recorder")

@@ -9,8 +9,11 @@
 
 Order: the recorder (stage 1: stopped last) and the fault runner / step watcher start first and
 are waited for (ready files); then the simulator, and once both tools receive its states (its
-lockstep step 0 waits for an action), the other nodes in ``config.nodes`` order. So the tools
-count every control step from the first, and the fault runner's steps match the bag's. The run
+lockstep step 0 waits for an action), the other nodes in ``config.nodes`` order. The controller
+is told how many subscribers its ``gn_mpc/action`` will have (``action_subscribers``: the
+simulator and the recorder) and sends no action before they are matched, since discovering a new
+process can take DDS seconds. So the tools count every control step from the first, the fault
+runner's steps match the bag's, and the bag holds every action. The run
 ends when the fault runner has seen ``total_steps`` control steps (it exits 0; the bag has a few
 more, taken while stopping), on Ctrl-C/SIGTERM, or when any process dies (reported with its log
 tail).

@@ -7,10 +7,11 @@ few minutes on 2 CPU cores; results go to a JSON file and a printed table. Secti
 1. headline: ``plan()`` wall time (objective construction included) at K candidates, H steps, for every
    planner x model; CEM/MPPI evaluate K sequences per iteration. The learned models are gn_model's presets with
    untrained weights (the cost of a forward pass does not depend on the weights): ``gn`` = the GN preset gn_model
-   measured best (``gn_best``), ``gn128`` = the naive baseline GN of the project's first measurement (hidden
-   (128, 128), latents 128: about 55 GFLOP per plan; timed with random shooting only), ``mlp`` = the (512, 512)
-   MLP. ``vs gn128`` = time / (gn128's time per evaluated sequence x evaluations), measured in the same run; the
-   optimised objective is also compared with a naive rollout loop.
+   measured best (``gn_best``), ``gn_fast`` = its smaller GN preset for planning (``gn_fast``: 3x fewer FLOPs),
+   ``gn128`` = the naive baseline GN of the project's first measurement (hidden (128, 128), latents 128: about
+   55 GFLOP per plan; timed with random shooting only), ``mlp`` = the (512, 512) MLP. ``vs gn128`` = time /
+   (gn128's time per evaluated sequence x evaluations), measured in the same run; the optimised objective is also
+   compared with a naive rollout loop.
 2. sweep: random shooting time over K (at H) and over H (at K), per model.
 3. profile: torch.profiler of one GN plan (top operators), cProfile of one oracle plan, and the split of a plan
    into model steps / reward / planner sampling.
@@ -44,7 +45,7 @@ from gn_mpc.rewards import TaskReward, make_task_reward
 from gn_sim.config import SimConfig
 from gn_sim.simulator import Simulator
 
-LEARNED_MODELS = ("gn", "gn128", "mlp")
+LEARNED_MODELS = ("gn", "gn_fast", "gn128", "mlp")
 MODELS = (*LEARNED_MODELS, "oracle")
 
 
@@ -57,7 +58,7 @@ class BenchConfig:
     planners: tuple[str, ...] = PLANNERS
     """Planners of the headline and the quality runs."""
     models: tuple[str, ...] = MODELS
-    """Models of the headline: ``gn``, ``gn128`` (naive baseline), ``mlp``, ``oracle``."""
+    """Models of the headline: ``gn`` (gn_best), ``gn_fast``, ``gn128`` (naive baseline), ``mlp``, ``oracle``."""
     candidates: int = 1000
     """K of the headline (per iteration for CEM and MPPI)."""
     horizon: int = 15
@@ -80,6 +81,15 @@ class BenchConfig:
     """Control steps of each closed-loop episode (0: skip the quality section)."""
     quality_budgets: tuple[int, ...] = (150, 600)
     """Sequences evaluated per plan in the quality runs (CEM / MPPI split them over their iterations)."""
+    quality_horizons: tuple[int, ...] = ()
+    """H values of the quality runs (empty: ``horizon`` only)."""
+    quality_oracle: bool = True
+    """Include the oracle in the quality runs."""
+    checkpoints: tuple[str, ...] = ()
+    """gn_model checkpoint files (``<data_dir>/checkpoint.pt`` of a run) whose models join the quality runs:
+    the return-versus-planning-time curve of a model trained online."""
+    plot: str = "runs/bench_planning_quality.png"
+    """PNG of the quality runs: return versus median planning time per model ('' : none)."""
     learned_steps: int = 0
     """Random transitions to train a GN and an MLP on for learned-model quality runs (0: skip)."""
     learned_epochs: int = 10
@@ -99,7 +109,8 @@ class BenchConfig:
 
 # --- models -----------------------------------------------------------------------------------
 def learned_model(name: str, topology: Any, seed: int = 0, device: torch.device | str = "cpu") -> torch.nn.Module:
-    """``gn`` (gn_model's best GN preset), ``gn128`` (the naive baseline GN) or ``mlp``, untrained, eval mode."""
+    """``gn`` (gn_model's best GN preset), ``gn_fast`` (its smaller planning preset), ``gn128`` (the naive baseline
+    GN) or ``mlp``, untrained, eval mode."""
     from gn_model.config import GNConfig
     from gn_model.graph import GraphStructure
     from gn_model.model import ForwardModel
@@ -107,6 +118,8 @@ def learned_model(name: str, topology: Any, seed: int = 0, device: torch.device 
 
     if name == "gn":
         model = build_model("gn", None, topology, device=device, seed=seed)
+    elif name == "gn_fast":
+        model = build_model("gn", "gn_fast", topology, device=device, seed=seed)
     elif name == "mlp":
         model = build_model("mlp", None, topology, device=device, seed=seed)
     elif name == "gn128":
@@ -378,7 +391,14 @@ class Bench:
     def quality(self) -> None:
         config = self.config
         rows = []
-        models: list[tuple[str, Callable[[np.ndarray], Objective]]] = [("oracle", self.objective_factory("oracle"))]
+        models: list[tuple[str, Callable[[np.ndarray], Objective]]] = []
+        if config.quality_oracle:
+            models.append(("oracle", self.objective_factory("oracle")))
+        for name, model in self._checkpoint_models().items():
+            objective_config = ObjectiveConfig(chunk_size=config.chunk_size)
+            models.append(
+                (name, lambda s, m=model, c=objective_config: build_objective(m, self.reward, s, c, device=self.device))
+            )
         if config.learned_steps > 0 and self.models:
             for name, model in self._trained_models().items():
                 objective_config = ObjectiveConfig(chunk_size=config.chunk_size)
@@ -391,30 +411,31 @@ class Bench:
                     )
                 )
         for model_name, factory in models:
-            for budget in config.quality_budgets:
-                for planner_name in config.planners:
-                    iterations = 1 if planner_name == "random_shooting" else config.iterations
-                    candidates = max(2, budget // iterations)
-                    row = self._episode(planner_name, candidates, iterations, factory)
-                    row.update({"model": model_name, "budget": budget})
-                    rows.append(row)
-                    print(
-                        f"  quality  {model_name:11s} {planner_name:16s} budget={budget:5d} "
-                        f"return={row['return']:8.2f} plan={row['plan_ms_median']:8.1f} ms",
-                        flush=True,
-                    )
+            for horizon in config.quality_horizons or (config.horizon,):
+                for budget in config.quality_budgets:
+                    for planner_name in config.planners:
+                        iterations = 1 if planner_name == "random_shooting" else config.iterations
+                        candidates = max(2, budget // iterations)
+                        row = self._episode(planner_name, candidates, iterations, factory, horizon)
+                        row.update({"model": model_name, "budget": budget, "horizon": horizon})
+                        rows.append(row)
+                        print(
+                            f"  quality  {model_name:11s} {planner_name:16s} H={horizon:3d} budget={budget:5d} "
+                            f"return={row['return']:8.2f} plan={row['plan_ms_median']:8.1f} ms",
+                            flush=True,
+                        )
         # Random actions on the same episode seed: the floor every planner must beat.
         sim = Simulator(SimConfig(robot=config.robot, seed=config.seed + 1))
         rng = np.random.default_rng(config.seed + 1)
         random_return = sum(sim.step(rng.uniform(self.low, self.high)).reward for _ in range(config.quality_steps))
         self.results["quality"] = {"rows": rows, "random_return": random_return, "steps": config.quality_steps}
 
-    def _episode(self, planner_name: str, candidates: int, iterations: int, factory) -> dict[str, Any]:
+    def _episode(
+        self, planner_name: str, candidates: int, iterations: int, factory, horizon: int  # noqa: ANN001
+    ) -> dict[str, Any]:
         config = self.config
         sim = Simulator(SimConfig(robot=config.robot, seed=config.seed + 1))
-        planner = _planner(
-            planner_name, candidates, config.horizon, iterations, self.low, self.high, config.seed, self.device
-        )
+        planner = _planner(planner_name, candidates, horizon, iterations, self.low, self.high, config.seed, self.device)
         total, seconds, cpu_seconds, predicted = 0.0, [], [], []
         for _ in range(config.quality_steps):
             start, cpu_start = time.perf_counter(), time.process_time()
@@ -436,6 +457,25 @@ class Bench:
             "plan_cpu_ms_median": 1e3 * statistics.median(cpu_seconds),
             "predicted_return_first": predicted[0],
         }
+
+    def _checkpoint_models(self) -> dict[str, torch.nn.Module]:
+        """The models of ``config.checkpoints``, named ``<architecture>@<folder of the run>``."""
+        from gn_model.serialisation import load_checkpoint
+
+        loaded = {}
+        for path in self.config.checkpoints:
+            if not os.path.isfile(path):
+                raise FileNotFoundError(f"checkpoint {path!r} does not exist")
+            model = load_checkpoint(path, self.device).eval()
+            if model.structure.robot != self.config.robot:
+                raise ValueError(f"checkpoint {path} is a {model.structure.robot} model, not {self.config.robot}")
+            run = os.path.basename(os.path.dirname(os.path.dirname(os.path.abspath(path))))
+            name = f"{model.architecture}@{run}"
+            loaded[name] = model
+            self.notes.append(
+                f"{name}: {path}, version {model.info.get('version')}, {model.info.get('dataset_size')} transitions"
+            )
+        return loaded
 
     def _trained_models(self) -> dict[str, torch.nn.Module]:
         """A GN and an MLP trained for ``learned_epochs`` on ``learned_steps`` random transitions."""
@@ -538,16 +578,53 @@ def format_report(results: dict[str, Any]) -> str:
     quality = results.get("quality")
     if quality:
         lines.append(f"\nclosed loop, {quality['steps']} steps; random actions return {quality['random_return']:.2f}")
-        lines.append("| model | planner | budget | K x iterations | return | median plan ms | CPU ms |")
-        lines.append("|---|---|---:|---:|---:|---:|---:|")
+        lines.append("| model | planner | H | budget | K x iterations | return | median plan ms | CPU ms |")
+        lines.append("|---|---|---:|---:|---:|---:|---:|---:|")
         for row in quality["rows"]:
             lines.append(
-                f"| {row['model']} | {row['planner']} | {row['budget']} | {row['candidates']} x {row['iterations']} | "
+                f"| {row['model']} | {row['planner']} | {row.get('horizon', '')} | {row['budget']} | "
+                f"{row['candidates']} x {row['iterations']} | "
                 f"{row['return']:.2f} | {row['plan_ms_median']:.1f} | {row['plan_cpu_ms_median']:.1f} |"
             )
     for note in results.get("notes", []):
         lines.append(f"note: {note}")
     return "\n".join(lines)
+
+
+def plot_quality(results: dict[str, Any], path: str) -> None:
+    """Return versus median planning time, one series per model and planner; the 50 ms budget marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import pyplot
+
+    quality = results["quality"]
+    figure, axes = pyplot.subplots(figsize=(7, 4.5))
+    series: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for row in quality["rows"]:
+        series.setdefault((row["model"], row["planner"]), []).append(row)
+    for (model, planner), rows in series.items():
+        rows = sorted(rows, key=lambda r: r["plan_ms_median"])
+        axes.plot([r["plan_ms_median"] for r in rows], [r["return"] for r in rows], "o-", label=f"{model} {planner}")
+        for row in rows:
+            axes.annotate(
+                f"H{row.get('horizon', '')} {row['candidates']}x{row['iterations']}",
+                (row["plan_ms_median"], row["return"]),
+                fontsize=6,
+                xytext=(3, 3),
+                textcoords="offset points",
+            )
+    axes.axhline(quality["random_return"], color="grey", linestyle=":", label="random actions")
+    axes.axvline(50.0, color="red", linestyle="--", linewidth=0.8, label="50 ms (20 Hz)")
+    axes.set_xscale("log")
+    axes.set_xlabel("median planning time per action [ms]")
+    axes.set_ylabel(f"return over {quality['steps']} steps")
+    axes.set_title("control quality versus planning time")
+    axes.legend(fontsize=7)
+    figure.tight_layout()
+    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+    figure.savefig(path, dpi=120)
+    pyplot.close(figure)
 
 
 def _environment() -> dict[str, Any]:
@@ -643,6 +720,9 @@ def main(argv: list[str] | None = None) -> int:
         with open(config.output, "w", encoding="utf-8") as handle:
             json.dump(results, handle, indent=2, default=str)
         print(f"results: {config.output}")
+    if config.plot and results.get("quality", {}).get("rows"):
+        plot_quality(results, config.plot)
+        print(f"plot: {config.plot}")
     return 0
 
 

@@ -39,6 +39,10 @@ class MPCConfig:
     ``scripts/launch`` sets it for the nodes and tools it starts."""
     subscriber_timeout: float = 30.0
     """Seconds to wait for ``action_subscribers``; then act anyway, with a warning."""
+    wait_for_weights: bool = False
+    """``learned`` mode: send no action before the first ``gn_model/weights`` (instead of random ones),
+    however long that takes; the lockstep simulator waits. For evaluating a given model from step 0
+    (``gn_model`` ``init_weights``); ``random_steps`` still come first."""
 
     def __post_init__(self) -> None:
         from gn_mpc.planners import PLANNERS  # local: keeps the config importable on its own

@@ -79,6 +79,7 @@ class MPCNode(Node):
         self.used_version = 0
         self.gate_started: float | None = None
         self.gate_open = self.config.action_subscribers == 0
+        self.waiting_for_weights = False
 
         self.action_pub = self.create_publisher(Action, "gn_mpc/action", ACTION_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, "diagnostics", DIAGNOSTICS_QOS)
@@ -154,9 +155,10 @@ class MPCNode(Node):
                 msg, self.pending = self.pending, None
             if msg is None:
                 continue
-            if not self.gate_open and not self._subscribers_ready():
+            if not (self.gate_open or self._subscribers_ready()) or not self._weights_ready():
                 with self.lock:  # keep the state for when the gate opens, unless a newer one came
                     self.pending = self.pending or msg
+                self.mode = "waiting"
                 time.sleep(0.02)
                 self.wake.set()
                 continue
@@ -179,7 +181,8 @@ class MPCNode(Node):
                 f"({matched} matched)"
             )
         if matched >= self.config.action_subscribers:
-            self.get_logger().info(f"{matched} subscriber(s) of gn_mpc/action matched after {now - self.gate_started:.2f} s")
+            waited = now - self.gate_started
+            self.get_logger().info(f"{matched} subscriber(s) of gn_mpc/action matched after {waited:.2f} s")
             self.gate_open = True
         elif now - self.gate_started > self.config.subscriber_timeout:
             self.get_logger().warning(
@@ -188,6 +191,19 @@ class MPCNode(Node):
             )
             self.gate_open = True
         return self.gate_open
+
+    def _weights_ready(self) -> bool:
+        """False while ``wait_for_weights`` holds the first planned action back (after ``random_steps``)."""
+        if not self.config.wait_for_weights or self.config.model != "learned":
+            return True
+        if self.states_answered < self.config.random_steps:
+            return True
+        with self.lock:
+            ready = self.learned_model is not None
+        if not ready and not self.waiting_for_weights:
+            self.get_logger().info("waiting for the first gn_model/weights before acting (wait_for_weights)")
+        self.waiting_for_weights = not ready
+        return ready
 
     def answer(self, msg: RobotState) -> None:
         key = (int(msg.episode), int(msg.step))

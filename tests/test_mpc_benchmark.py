@@ -1,0 +1,57 @@
+"""The planning benchmark at toy size: sections run, a checkpoint joins the quality runs, the plot is written."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from gn_model.benchmark import _structure_of
+from gn_model.presets import build_model
+from gn_model.serialisation import save_checkpoint
+from gn_mpc.benchmark import BenchConfig, format_report, plot_quality, run
+
+
+def test_quality_runs_include_a_checkpoint_and_plot(tmp_path: Path) -> None:
+    model = build_model("mlp", None, _structure_of("half_cheetah"), seed=0)
+    checkpoint = tmp_path / "run_a" / "model" / "checkpoint.pt"
+    checkpoint.parent.mkdir(parents=True)
+    save_checkpoint(checkpoint, model)
+    config = BenchConfig(
+        planners=("random_shooting", "cem"),
+        models=("mlp",),
+        candidates=8,
+        horizon=3,
+        iterations=2,
+        repeats=1,
+        sweep_candidates=(),
+        sweep_horizons=(),
+        profile=False,
+        quality_steps=3,
+        quality_budgets=(8,),
+        quality_horizons=(2, 3),
+        quality_oracle=False,
+        checkpoints=(str(checkpoint),),
+        threads=1,
+        output="",
+    )
+    results = run(config)
+    rows = results["quality"]["rows"]
+    assert {(r["model"], r["planner"], r["horizon"]) for r in rows} == {
+        ("mlp@run_a", planner, horizon) for planner in ("random_shooting", "cem") for horizon in (2, 3)
+    }
+    assert all(r["plan_ms_median"] > 0 for r in rows)
+    assert "mlp@run_a" in format_report(results)
+    plot = tmp_path / "quality.png"
+    plot_quality(results, str(plot))
+    assert plot.stat().st_size > 1000
+
+
+def test_a_missing_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
+    config = BenchConfig(
+        models=("mlp",), candidates=4, horizon=2, repeats=1, sweep_candidates=(), sweep_horizons=(), profile=False,
+        quality_steps=2, quality_budgets=(4,), quality_oracle=False, checkpoints=(str(tmp_path / "nope.pt"),),
+        output="",
+    )
+    with pytest.raises(FileNotFoundError, match="nope.pt"):
+        run(config)

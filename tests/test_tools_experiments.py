@@ -1,0 +1,333 @@
+"""The paper's experiments as runner configurations (gn_tools.experiments).
+
+Fast tests: the shipped definitions parse and plan the runs the paper's figures need; scaling,
+``--set`` and every kind of bad input give a clear error; the statistics. One smoke test runs the
+smallest real experiment end to end (learning_curve at smoke scale: two whole-stack runs of the
+real nodes) and checks ``results.json`` against the runs' own analysis summaries.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+import yaml
+from ros_helpers import REPO
+
+from gn_tools.experiments import (
+    FROZEN_TRAIN_EVERY,
+    KINDS,
+    ExperimentError,
+    ModelChoice,
+    PresetTraining,
+    binned_returns,
+    build_experiment,
+    load_tasks,
+    main,
+    mpc_weights_timing,
+    parse_experiment,
+    plan_runs,
+    policy_episodes,
+    policy_start_step,
+    return_statistics,
+    reused_checkpoints,
+)
+
+EXPERIMENTS = REPO / "config" / "experiments"
+PRESETS = {  # as gn_model.presets would give them; keeps the planning tests free of torch
+    label: PresetTraining(label.split("-")[-1], 5, 1e-3, 128, 3, 5e-4, 64) for label in ("gn-paper", "mlp-mlp_paper")
+}
+
+
+def write(tmp_path: Path, data: dict, name: str = "experiment.yaml") -> Path:
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def minimal(kind: str = "learning_curve", **changes: object) -> dict:
+    data = {
+        "experiment": kind,
+        "models": ["gn:paper", "mlp:mlp_paper"],
+        "episode_steps": 100,
+        "train": {"steps": 1000, "random_steps": 100, "train_every": 200},
+    }
+    if kind == "zero_shot":
+        data.update(tasks=["crippled_half_cheetah", "crippled_ant"], evaluate={"steps": 300})
+    if kind == "fine_tuning":
+        data.update(tasks=["crippled_half_cheetah"], adapt={"steps": 1000, "train_every": 500}, checkpoints=2)
+    if kind == "learning_curve":
+        data["checkpoints"] = 5
+    data.update(changes)
+    return data
+
+
+# --- definitions ---------------------------------------------------------------------------
+def test_shipped_definitions_plan_the_papers_runs() -> None:
+    """Paper-size values as documented, and the runs each figure needs."""
+    curve = build_experiment("learning_curve")
+    assert (curve.train.steps, curve.profile, [m.label for m in curve.models]) == (
+        100000,
+        "paper",
+        ["gn-paper", "mlp-mlp_paper"],
+    )
+    assert curve.checkpoint_steps() == list(range(10000, 100001, 10000))
+    assert [r.name for r in plan_runs(curve, presets=PRESETS)] == [
+        "learn_half_cheetah_gn-paper",
+        "learn_half_cheetah_mlp-mlp_paper",
+    ]
+
+    zero_shot = build_experiment("zero_shot")
+    runs = plan_runs(zero_shot, presets=PRESETS)
+    assert [r.name for r in runs if r.role == "train"] == [
+        "train_half_cheetah_gn-paper",
+        "train_half_cheetah_mlp-mlp_paper",
+        "train_ant_gn-paper",
+        "train_ant_mlp-mlp_paper",
+    ]
+    evaluations = [r for r in runs if r.role == "evaluate"]
+    assert len(evaluations) == 2 * 5
+    for run in evaluations:  # frozen: the healthy checkpoint, never retrained, no random actions
+        assert run.init_from_robot == run.robot and run.steps == 5000
+        assert run.params["gn_model"]["train_every"] == FROZEN_TRAIN_EVERY
+        assert run.params["gn_mpc"]["random_steps"] == 0
+    crippled = next(r for r in evaluations if r.task == "crippled_half_cheetah")
+    request = {"joint": "bthigh", "strength": 0.0}
+    assert crippled.faults == (
+        {"at_step": 0, "service": "cripple_joint", "request": request, "note": "back thigh off"},
+    )
+    blocks = next(r for r in evaluations if r.task == "half_cheetah_blocks")
+    assert (blocks.params["gn_sim"]["terrain"], blocks.faults) == ("blocks", ())
+
+    fine = build_experiment("fine_tuning")
+    runs = plan_runs(fine, presets=PRESETS)
+    tuned = next(r for r in runs if r.role == "fine_tune" and r.model.label == "mlp-mlp_paper")
+    scratch = next(r for r in runs if r.role == "scratch" and r.model.label == "mlp-mlp_paper")
+    assert tuned.params["gn_model"]["train_every"] == scratch.params["gn_model"]["train_every"] == 20000
+    assert tuned.init_from_robot == "half_cheetah" and scratch.init_from_robot is None
+    # fine-tuning uses the preset's finetune values, from scratch its training values
+    assert (tuned.params["gn_model"]["epochs_per_update"], tuned.params["gn_model"]["learning_rate"]) == (3, 5e-4)
+    assert scratch.params["gn_model"]["epochs_per_update"] == 5
+    assert fine.checkpoint_steps() == [20000, 40000, 60000, 80000, 100000]
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_smoke_profiles_are_small_and_valid(kind: str) -> None:
+    config = build_experiment(kind, smoke=True)
+    assert config.profile == "smoke" and config.curve_steps <= 2500 and config.episode_steps <= 100
+
+
+def test_scaling_and_settings() -> None:
+    scaled = build_experiment("zero_shot", scale=0.2)
+    budget = (scaled.train.steps, scaled.train.random_steps, scaled.train.train_every, scaled.evaluate_steps)
+    assert budget == (20000, 2000, 2000, 1000)
+    assert scaled.episode_steps == 1000 and scaled.profile == "scaled"
+    by_steps = build_experiment("fine_tuning", steps=20000)  # the reference is adapt.steps
+    assert (by_steps.adapt.steps, by_steps.adapt.train_every, by_steps.train.steps) == (20000, 4000, 20000)
+    assert by_steps.scale == pytest.approx(0.2)
+    custom = build_experiment(
+        "learning_curve",
+        scale=0.05,
+        settings=["episode_steps=250", "train.train_every=500", "planner.planner=cem"],
+        changes={"models": "gn,mlp:mlp_tuned"},
+    )
+    assert (custom.train.steps, custom.train.train_every, custom.episode_steps) == (5000, 500, 250)
+    assert custom.planner.planner == "cem" and [m.label for m in custom.models] == ["gn", "mlp-mlp_tuned"]
+    with pytest.raises(ExperimentError, match=r"train.steps \(1000\) must be >= episode_steps \(1000\)|no episode"):
+        build_experiment("learning_curve", steps=999)
+    with pytest.raises(ExperimentError, match="not both"):
+        build_experiment("learning_curve", scale=0.5, steps=100)
+    with pytest.raises(ExperimentError, match="--smoke has its own budgets"):
+        build_experiment("learning_curve", smoke=True, scale=0.5)
+    with pytest.raises(ExperimentError, match="unknown key 'trian'"):
+        build_experiment("learning_curve", settings=["trian.steps=5"])
+    with pytest.raises(ExperimentError, match="not of the form KEY=VALUE"):
+        build_experiment("learning_curve", settings=["train.steps"])
+    with pytest.raises(ExperimentError, match="valid names: fine_tuning, learning_curve, zero_shot"):
+        build_experiment("learning_curves")
+
+
+@pytest.mark.parametrize(
+    ("kind", "changes", "message"),
+    [
+        ("learning_curve", {"colour": 1}, "unknown key"),
+        ("learning_curve", {"tasks": ["crippled_ant"]}, "not used by a learning_curve"),
+        ("learning_curve", {"models": ["cnn"]}, "unknown architecture 'cnn'"),
+        ("learning_curve", {"models": ["gn", "gn"]}, "lists a model twice"),
+        ("learning_curve", {"models": []}, "at least one model"),
+        ("learning_curve", {"robot": "dog"}, "robot must be one of half_cheetah, ant"),
+        ("learning_curve", {"train": {"steps": 1000, "random_steps": 1000, "train_every": 10}}, "below train.steps"),
+        ("learning_curve", {"train": {"steps": 1000, "train_every": 2000}}, "never be"),
+        ("learning_curve", {"train": {"steps": 1000}}, "train.train_every is missing"),
+        ("learning_curve", {"train": {"steps": "many", "train_every": 1}}, "must be an integer"),
+        ("learning_curve", {"train": {"steps": 1000, "train_every": 10, "epochs": 3}}, "unknown key"),
+        ("learning_curve", {"checkpoints": 0}, "checkpoints must be in"),
+        ("learning_curve", {"planner": {"horizon": 0}}, "planner.horizon must be >= 1"),
+        ("zero_shot", {"tasks": ["crippled_dog"]}, "unknown task 'crippled_dog'; valid tasks: healthy_half_cheetah"),
+        ("zero_shot", {"evaluate": {"steps": 50}}, "no evaluation episode would complete"),
+        ("zero_shot", {"evaluate": None}, "evaluate.steps is missing"),
+        ("fine_tuning", {"adapt": {"steps": 1000, "train_every": 5000}}, "adapt.train_every"),
+        ("fine_tuning", {"scratch": "yes"}, "scratch must be true or false"),
+        ("fine_tuning", {"adapt": {"steps": 1000, "train_every": 500, "random_steps": 5}}, "unknown key"),
+    ],
+)
+def test_bad_definitions_are_refused_clearly(kind: str, changes: dict, message: str, tmp_path: Path) -> None:
+    path = write(tmp_path, minimal(kind, **changes))
+    with pytest.raises(ExperimentError, match=message) as error:
+        build_experiment(str(path))
+    assert str(path) in str(error.value)  # the message names the file
+
+
+def test_tasks_file(tmp_path: Path) -> None:
+    tasks = load_tasks()
+    assert set(tasks) >= {"healthy_half_cheetah", "crippled_half_cheetah", "half_cheetah_blocks", "crippled_ant"}
+    assert {f["request"]["joint"] for f in tasks["crippled_ant"].faults} == {"hip_1", "ankle_1"}
+    bad_fault = write(tmp_path, {"t": {"robot": "ant", "faults": [{"at_step": 0, "service": "cripple_joint"}]}})
+    with pytest.raises(ExperimentError, match="missing field 'joint'"):
+        load_tasks(bad_fault)
+    reserved = write(tmp_path, {"t": {"robot": "ant", "sim_params": {"robot": "half_cheetah"}}})
+    with pytest.raises(ExperimentError, match="may not set robot"):
+        load_tasks(reserved)
+    with pytest.raises(ExperimentError, match="robot must be one of"):
+        load_tasks(write(tmp_path, {"t": {"robot": "dog"}}))
+    own_tasks = load_tasks(write(tmp_path, {"t": {"robot": "ant"}}))
+    custom = parse_experiment(minimal("zero_shot", tasks=["t"]), "x.yaml", tasks=own_tasks)
+    assert custom.robots == ("ant",)
+
+
+def test_reuse_skips_the_healthy_runs(tmp_path: Path) -> None:
+    checkpoint = tmp_path / "checkpoint.pt"
+    checkpoint.write_bytes(b"weights")
+    earlier = tmp_path / "earlier"
+    earlier.mkdir()
+    (earlier / "results.json").write_text(json.dumps({"checkpoints": {"half_cheetah": {"gn-paper": str(checkpoint)}}}))
+    available = reused_checkpoints([earlier])
+    config = parse_experiment(minimal("zero_shot"), "x.yaml", tasks=load_tasks())
+    names = [r.name for r in plan_runs(config, available, PRESETS) if r.role == "train"]
+    assert names == ["train_half_cheetah_mlp-mlp_paper", "train_ant_gn-paper", "train_ant_mlp-mlp_paper"]
+    checkpoint.unlink()
+    with pytest.raises(ExperimentError, match="is missing"):
+        reused_checkpoints([earlier])
+    with pytest.raises(ExperimentError, match="cannot read"):
+        reused_checkpoints([tmp_path / "nowhere"])
+
+
+def test_presets_checked_against_gn_model() -> None:
+    from gn_tools.experiments import preset_training
+
+    assert preset_training(ModelChoice("gn", "paper")).epochs == 5
+    assert preset_training(ModelChoice("mlp")).preset == "mlp"  # the architecture's default
+    with pytest.raises(ExperimentError, match="valid presets"):
+        preset_training(ModelChoice("gn", "papr"))
+    with pytest.raises(ExperimentError, match="is a 'mlp' model, not 'gn'"):
+        preset_training(ModelChoice("gn", "mlp"))
+
+
+def test_statistics() -> None:
+    episodes = [
+        {"end_step": 50, "return": -10.0, "complete": True},
+        {"end_step": 100, "return": -20.0, "complete": True},
+        {"end_step": 130, "return": 99.0, "complete": False},  # cut short: never counted
+        {"end_step": 180, "return": 5.0, "complete": True},
+        {"end_step": 400, "return": 7.0, "complete": True},  # after the last checkpoint
+    ]
+    assert binned_returns(episodes, [100, 200, 300]) == [
+        {"samples": 100, "mean_return": -15.0, "episodes": 2},
+        {"samples": 200, "mean_return": 5.0, "episodes": 1},
+        {"samples": 300, "mean_return": None, "episodes": 0},
+    ]
+    stats = return_statistics(episodes)
+    assert stats["episodes"] == 4 and stats["mean_return"] == pytest.approx(-4.5)
+    assert stats["std_return"] == pytest.approx(12.8193, abs=1e-3)
+    assert return_statistics([])["mean_return"] is None
+
+
+def test_when_the_mpc_got_its_weights(tmp_path: Path) -> None:
+    """Read from gn_mpc.log as mpc_node writes it: weights before the action gate, or after it."""
+    early, late, never = tmp_path / "early.log", tmp_path / "late.log", tmp_path / "never.log"
+    weights = "[INFO] [1797188504.950618966] [gn_mpc]: weights v13 (mlp, 2403 transitions)"
+    gate = "[INFO] [1797188503.825332085] [gn_mpc]: 2 subscriber(s) of gn_mpc/action matched after 0.00 s"
+    start = "[INFO] [1797188501.544066646] [gn_mpc]: random_shooting on the learned model: K=32, H=4"
+    early.write_text("\n".join(["# header", start, weights, gate]) + "\n")
+    late.write_text("\n".join(["# header", start, gate, weights]) + "\n")
+    never.write_text("\n".join([start, gate]) + "\n")
+    timing = mpc_weights_timing(early)
+    assert (timing.weights_before_first_action, timing.first_weights_ns) == (True, 1797188504950618966)
+    assert policy_start_step(timing, None) == 0
+    assert mpc_weights_timing(late).weights_before_first_action is False
+    assert policy_start_step(mpc_weights_timing(late), None) is None  # no bag to count the steps in
+    assert mpc_weights_timing(never) == mpc_weights_timing(never).__class__(False, None)
+    assert mpc_weights_timing(tmp_path / "missing.log").weights_before_first_action is None
+    episodes = [{"start_step": 0, "return": 1.0, "complete": True}, {"start_step": 50, "return": 2.0, "complete": True}]
+    assert policy_episodes(episodes, 0) == episodes and policy_episodes(episodes, 10) == episodes[1:]
+
+
+def test_cli_reports_bad_input(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["zero_shot", "--tasks", "crippled_dog", "--dry-run"]) == 2
+    assert "unknown task 'crippled_dog'" in capsys.readouterr().err
+    assert main(["fine_tuning", "--smoke", "--models", "gn:papr", "--dry-run"]) == 2
+    assert "valid presets" in capsys.readouterr().err
+    assert main(["zero_shot", "--smoke", "--dry-run"]) == 0
+    assert "evaluate_crippled_ant_mlp-mlp" in capsys.readouterr().err
+
+
+def test_module_imports_without_rclpy() -> None:
+    script = textwrap.dedent(
+        """
+        import importlib.abc, sys
+        class BlockROS(importlib.abc.MetaPathFinder):
+            def find_spec(self, name, path=None, target=None):
+                if name.split(".")[0] in ("rclpy", "gn_interfaces"):
+                    raise ImportError(name + " is blocked")
+        sys.meta_path.insert(0, BlockROS())
+        import gn_tools.experiments
+        assert "rclpy" not in sys.modules
+        """
+    )
+    env_path = str(REPO / "tools")
+    result = subprocess.run(
+        [sys.executable, "-c", f"import sys; sys.path.insert(0, {env_path!r})\n{script}"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert result.returncode == 0, result.stderr
+
+
+# --- the smoke run -------------------------------------------------------------------------
+@pytest.mark.skipif(
+    not (REPO / "ros2_ws/install/gn_model/lib/gn_model/model_node").exists(), reason="the nodes are not built"
+)
+def test_learning_curve_smoke_end_to_end(tmp_path: Path) -> None:
+    """Two real online runs (GN and MLP); results.json is what the runs' analyses say."""
+    from gn_tools.experiments import run_experiment
+
+    config = build_experiment("learning_curve", smoke=True, settings=["train.steps=600", "checkpoints=3"])
+    out = tmp_path / "experiment"
+    results = run_experiment(config, out)
+    assert results["status"] == "done" and json.loads((out / "results.json").read_text()) == results
+    assert [r["name"] for r in results["runs"]] == ["learn_half_cheetah_gn-gn_best", "learn_half_cheetah_mlp-mlp"]
+    for record in results["runs"]:
+        run_dir = Path(record["run_dir"])
+        assert run_dir.parent == out
+        summary = json.loads((run_dir / "analysis" / "summary.json").read_text())
+        assert record["total_steps"] == summary["total_steps"] >= 600
+        assert record["complete_episodes"] == summary["complete_episodes"] >= 11
+        assert record["mean_complete_return"] == summary["mean_complete_return"]
+        assert [(e["end_step"], e["return"], e["complete"]) for e in record["episodes"]] == [
+            (e["end_step"], e["return"], e["complete"]) for e in summary["episodes"]
+        ]
+        assert [w["version"] for w in record["weights"]] == [w["version"] for w in summary["model"]["weights"]]
+        params = yaml.safe_load((run_dir / "params" / "gn_model.yaml").read_text())["/**"]["ros__parameters"]
+        assert (params["train_every"], params["data_dir"]) == (100, str(run_dir / "model"))
+        curve = results["results"]["curves"][record["model"]]
+        assert curve["rows"] == binned_returns(summary["episodes"], [200, 400, 600])
+        assert all(row["episodes"] == 4 for row in curve["rows"])  # 50-step episodes, 200-sample intervals
+    for name in ("learning_curve.png", "table.md"):
+        assert (out / name).stat().st_size > 0
+    table = (out / "table.md").read_text()
+    assert "| samples | gn-gn_best | mlp-mlp |" in table and "![learning_curve](learning_curve.png)" in table
