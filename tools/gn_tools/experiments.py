@@ -56,14 +56,15 @@ Definitions
 - **return at checkpoint** c_i (c_i = round(i * steps / checkpoints)): mean return of the complete
   episodes that end in (c_{i-1}, c_i] (None if none does).
 - **policy start step** of a run from a checkpoint: the global step from which its MPC planned on
-  the initial weights (the MPC acts randomly until it has weights and cannot wait for them): 0 when
-  ``gn_mpc.log`` shows them before the first action, else the steps in the bag at the log time of
-  the first weights. Zero-shot statistics use the complete episodes that start at or after it.
+  the initial weights. Such runs set ``gn_mpc`` ``wait_for_weights`` (no action before them), so
+  it should be 0; it is still measured as a check: 0 when ``gn_mpc.log`` shows the weights before
+  the first action, else the steps in the bag at the log time of the first weights. Zero-shot
+  statistics use the complete episodes that start at or after it.
 
 What the nodes do not allow (recorded per run in ``results.json``): data collection does not pause
 while the model trains (new weights arrive after their ``train_every`` multiple: ``weights``
-``global_step`` vs ``dataset_size``), and the MPC does not wait for the initial weights
-(``mpc_weights_before_first_action``, ``policy_start_step``).
+``global_step`` vs ``dataset_size``); the check that runs from a checkpoint planned from the
+first step is recorded as ``mpc_weights_before_first_action`` and ``policy_start_step``.
 """
 
 from __future__ import annotations
@@ -1229,6 +1230,7 @@ def execute_run(
     if planned.init_from_robot is not None:
         init_weights = checkpoints[planned.init_from_robot][planned.model.label]
         params["gn_model"]["init_weights"] = init_weights
+        params["gn_mpc"]["wait_for_weights"] = True  # no random actions before the initial weights arrive
     schedule = None
     if planned.faults:
         schedule = run_dir / "schedule.yaml"
