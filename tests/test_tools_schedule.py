@@ -156,3 +156,11 @@ def test_step_counter_counts_distinct_control_steps() -> None:
     assert counter.global_step == 6  # (0,1) (0,2) (0,3) (1,1) (1,2) (2,1): reset states do not count
     assert counter.states_seen == 9
     assert (counter.episode, counter.step) == (2, 1)
+
+
+def test_step_counter_counts_the_steps_of_lost_states() -> None:
+    counter = StepCounter()
+    for episode, step in [(0, 0), (0, 1), (0, 5), (0, 6), (1, 3), (1, 4), (2, 0), (2, 1)]:
+        counter.update(episode, step)
+    # (0,2)-(0,4) and (1,0)-(1,2) were lost: 6 steps in episode 0, 4 in episode 1, 1 in episode 2
+    assert counter.global_step == 11

@@ -22,16 +22,42 @@ pytestmark = pytest.mark.skipif(
 )
 
 
+def _bag_messages(bag: Path) -> dict[str, list]:
+    """Every message of the bag, deserialised from the definitions stored in it, by topic."""
+    from rosbags.highlevel import AnyReader
+
+    messages: dict[str, list] = {}
+    with AnyReader([bag]) as reader:
+        for connection, _, raw in reader.messages():
+            messages.setdefault(connection.topic, []).append(reader.deserialize(raw, connection.msgtype))
+    return messages
+
+
 def test_run_stack_end_to_end(tmp_path: Path) -> None:
+    from gn_model.benchmark import _structure_of
+    from gn_model.presets import build_model
+    from gn_model.serialisation import save_checkpoint
+
+    model = build_model("mlp", None, _structure_of("half_cheetah"), seed=0)
+    model.info.update(version=1)  # a checkpoint of version >= 1 is published at start
+    checkpoint = tmp_path / "init" / "checkpoint.pt"
+    checkpoint.parent.mkdir()
+    save_checkpoint(checkpoint, model)
     config = tmp_path / "run.yaml"
     config.write_text(
         yaml.safe_dump(
             {
-                "nodes": ["sim", "mpc"],
-                # the real mpc_node: with no model node it answers with uniform random actions
+                "nodes": ["sim", "model", "mpc"],
                 "params": {
                     "gn_sim": {"episode_steps": 20, "mode": "lockstep", "action_timeout": 0.2},
-                    "gn_mpc": {"model": "learned", "planner": "random_shooting"},
+                    "gn_model": {
+                        "architecture": "mlp",
+                        "data_dir": str(tmp_path / "model"),
+                        "init_weights": str(checkpoint),
+                        "train_every": 100,
+                        "epochs_per_update": 2,
+                    },
+                    "gn_mpc": {"model": "learned", "planner": "random_shooting", "candidates": 20, "horizon": 3},
                 },
                 "stop_timeout": 5.0,
             }
@@ -44,12 +70,11 @@ def test_run_stack_end_to_end(tmp_path: Path) -> None:
         "- {at_step: 100, service: clear_faults}\n"
     )
     run_dir = tmp_path / "run"
-    # long enough for the recorder to discover the controller, which starts last, on a loaded machine
     result = run_stack(config, run_dir, schedule=schedule, record=True, total_steps=400)
     assert result.ok, (result.outcome, result.analysis_error)
     assert result.outcome.reason == "finished" and result.outcome.process == "fault_runner"
-    assert set(result.pids) == {"recorder", "fault_runner", "gn_sim", "gn_mpc"}
-    assert all(group_members(pid) == [] for pid in result.pids.values())
+    assert set(result.pids) == {"recorder", "fault_runner", "gn_sim", "gn_model", "gn_mpc"}
+    assert all(group_members(pid) == [] for pid in result.pids.values())  # no process left behind
     assert result.exit_codes["recorder"] == 0 and result.exit_codes["fault_runner"] == 0
 
     calls = [json.loads(line) for line in (run_dir / "faults.jsonl").read_text().splitlines()]
@@ -60,13 +85,43 @@ def test_run_stack_end_to_end(tmp_path: Path) -> None:
     ]
     summary = json.loads((run_dir / "analysis" / "summary.json").read_text())
     assert summary == result.summary | {}  # what run_stack returned is what it wrote
-    assert summary["total_steps"] >= 140
     assert summary["parameters"]["episode_steps"] == 20
-    assert summary["topics"]["/gn_sim/state"]["count"] >= 140
-    for topic in ("/gn_sim/robot_description", "/gn_sim/faults", "/joint_states", "/clock", "/gn_mpc/action"):
+    contract_topics = (
+        "/gn_sim/state",
+        "/gn_sim/robot_description",
+        "/gn_sim/faults",
+        "/joint_states",
+        "/clock",
+        "/gn_mpc/action",
+        "/gn_model/weights",
+        "/diagnostics",
+    )
+    for topic in contract_topics:
         assert summary["topics"][topic]["count"] >= 1, topic
-    # the controller waited for the recorder: (nearly) every stepped state has its recorded action
-    assert summary["topics"]["/gn_mpc/action"]["count"] >= 0.9 * summary["topics"]["/gn_sim/state"]["count"]
+
+    # --- the summary against the bag's own messages ---
+    messages = _bag_messages(run_dir / "bag")
+    assert {topic: len(messages.get(topic, [])) for topic in contract_topics} == {
+        topic: summary["topics"][topic]["count"] for topic in contract_topics
+    }
+    rewards: dict[int, dict[int, float]] = {}
+    for state in messages["/gn_sim/state"]:
+        if state.step >= 1:
+            rewards.setdefault(state.episode, {})[state.step] = state.reward
+    assert summary["total_steps"] == sum(len(steps) for steps in rewards.values()) >= 400
+    for episode in summary["episodes"]:
+        assert episode["return"] == pytest.approx(sum(rewards[episode["episode"]].values()), abs=1e-9)
+        assert episode["steps"] == len(rewards[episode["episode"]])
+    # the controller waited for the recorder: every control step's action is in the bag
+    actions = {(a.episode, a.step) for a in messages["/gn_mpc/action"]}
+    answered = {(e, s - 1) for e, steps in rewards.items() for s in steps}
+    assert answered <= actions
+    # the fault is visible in gn_sim/faults: crippled, then cleared
+    strengths = [dict(zip(f.joint_names, f.joint_strengths))["bthigh"] for f in messages["/gn_sim/faults"]]
+    assert 0.0 in strengths and strengths[-1] == 1.0
+    assert any(len(f.perturbed_bodies) for f in messages["/gn_sim/faults"])
+    assert messages["/gn_model/weights"][0].version >= 1 and messages["/gn_model/weights"][0].architecture == "mlp"
+
     events = summary["faults"]
     kinds = [e["kind"] for e in events]
     assert kinds == ["onset", "onset", "relief", "relief"], events  # cripple, kick, kick over, clear
@@ -78,6 +133,6 @@ def test_run_stack_end_to_end(tmp_path: Path) -> None:
     assert events[0]["pre_fault_return"] is not None and events[0]["status"] != "no baseline"
     for name in ("episode_returns.png", "reward.png", "model.png", "planning.png"):
         assert (run_dir / "analysis" / name).is_file()
-    for name in ("gn_sim.log", "gn_mpc.log", "recorder.log", "fault_runner.log", "run.json", "params/gn_sim.yaml"):
+    for name in ("gn_sim.log", "gn_model.log", "gn_mpc.log", "recorder.log", "fault_runner.log", "run.json"):
         assert (run_dir / name).is_file(), name
     assert "bag closed" in (run_dir / "recorder.log").read_text()

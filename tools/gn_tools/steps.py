@@ -4,7 +4,8 @@
 states with ``step >= 1`` (a state reached by a control step), each ``(episode, step)`` pair
 counted once. Reset states (``step == 0``) are not control steps and do not count; repeats (in
 lockstep mode the simulator re-publishes a waiting state every ``action_timeout``) do not count
-either. So after the simulator has taken N control steps (over any number of episodes, resets and
+either. States the subscriber lost (it fell behind a fast lockstep run) are counted from the gap
+in ``step`` within an episode. So after the simulator has taken N control steps (over any number of episodes, resets and
 terrain changes), the global step is N. The fault runner fires ``at_step: N`` injections when it
 reaches N, and the analysis uses the same count as its x axis.
 """
@@ -41,7 +42,15 @@ class StepCounter:
         if len(self._recent) > self._memory:
             self._recent_set.discard(self._recent.popleft())
         self.states_seen += 1
-        self.episode, self.step = key
         if key[1] >= 1:
-            self.global_step += 1
+            # A subscriber that falls behind a fast lockstep run loses states: count the steps the
+            # simulator took in between, as far as (episode, step) tells them (the end of an
+            # episode whose last states were lost cannot be told and is not counted).
+            if key[0] == self.episode and self.step is not None and key[1] > self.step:
+                self.global_step += key[1] - self.step
+            elif key[0] != self.episode:
+                self.global_step += key[1]  # steps 1..step of a new episode
+            else:
+                self.global_step += 1
+        self.episode, self.step = key
         return True

@@ -15,3 +15,4 @@ gn_model:
     preset: ""                # "" = the architecture's default; paper | gn_best | mlp | mlp_tuned | mlp_paper
     torch_threads: 1          # the simulator and the planner need the other cores
     flush_period: 0.5         # seconds between buffer writes (at most this much is lost on SIGKILL)
+    refit_normaliser: true    # re-fit input/output scaling on the whole buffer at every retraining

@@ -191,6 +191,11 @@ class ModelNodeConfig:
     """Torch CPU threads of the training thread (the simulator and the planner need the other cores)."""
     flush_period: float = 0.5
     """Seconds between writes of new transitions to data_dir (at most this much data is lost on SIGKILL)."""
+    refit_normaliser: bool = True
+    """Re-fit the normaliser on the whole buffer at every retraining: statistics of the first, small
+    dataset do not describe what the robot does later (measured on a demo's buffer: trained on 8024
+    transitions after a first fit on 1022, the one-step error on later planned steps was 0.13 of the
+    delta variance with re-fitting, 0.22 without). A model from ``init_weights`` keeps its own."""
 
     def __post_init__(self) -> None:
         if self.architecture not in ARCHITECTURES:

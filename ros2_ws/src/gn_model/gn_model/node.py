@@ -162,7 +162,11 @@ class ModelNode(Node):
         self.training_size = len(data)
         self.training_started = time.monotonic()
         self.get_logger().info(f"training v{self.version + 1} on {len(data)} transitions")
-        self.training = BackgroundTraining(self.model, self.train_config, data, progress=self._on_progress)
+        # A fine-tuned checkpoint keeps the input scaling its weights were trained with.
+        refit = self.config.refit_normaliser and not self.config.init_weights
+        self.training = BackgroundTraining(
+            self.model, self.train_config, data, progress=self._on_progress, fit_normaliser=True if refit else None
+        )
 
     def _on_progress(self, progress: TrainProgress) -> None:
         if progress.epoch == progress.epochs or progress.epoch % 5 == 0:
