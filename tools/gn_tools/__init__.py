@@ -8,6 +8,7 @@ Commands (``scripts/``; each runs ``python -m gn_tools.<module>`` with ``tools/`
 - ``scripts/record``  -> :mod:`gn_tools.recorder` (rosbag2 MCAP bags with rosbags)
 - ``scripts/analyze`` -> :mod:`gn_tools.analysis` (summary.json and plots from a bag)
 - ``scripts/experiment`` -> :mod:`gn_tools.experiments` (the paper's experiments as sequences of runs)
+- ``scripts/offline_control`` -> :mod:`gn_tools.offline_control` (control quality per data budget, no ROS)
 
 Core modules (importable without rclpy) are listed in :data:`CORE_MODULES`; ``fault`` and
 ``recorder`` are the thin ROS parts.
@@ -25,5 +26,6 @@ CORE_MODULES = (
     "gn_tools.stack",
     "gn_tools.analysis",
     "gn_tools.experiments",
+    "gn_tools.offline_control",
 )
 ROS_MODULES = ("gn_tools.fault", "gn_tools.recorder")
