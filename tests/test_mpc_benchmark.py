@@ -55,3 +55,11 @@ def test_a_missing_checkpoint_is_a_clear_error(tmp_path: Path) -> None:
     )
     with pytest.raises(FileNotFoundError, match="nope.pt"):
         run(config)
+
+
+def test_command_line_tuples_get_their_types() -> None:
+    from gn_mpc.benchmark import parse_args
+
+    config = parse_args(["--quality-horizons", "5,10", "--quality-budgets", "100", "--checkpoints", "a.pt,b.pt"])
+    assert config.quality_horizons == (5, 10) and config.quality_budgets == (100,)
+    assert config.checkpoints == ("a.pt", "b.pt")

@@ -186,7 +186,8 @@ class ModelNodeConfig:
     seed: int = 0
     """Seed of the weight initialisation, the episode split and the shuffling."""
     preset: str = ""
-    """Model preset (``paper``, ``gn_best``, ``mlp``, ``mlp_paper``); '' : the architecture's default."""
+    """Model preset (``paper``, ``gn_best``, ``gn_fast``, ``mlp``, ``mlp_tuned``, ``mlp_paper``); '' : the
+    architecture's default."""
     torch_threads: int = 1
     """Torch CPU threads of the training thread (the simulator and the planner need the other cores)."""
     flush_period: float = 0.5

@@ -23,6 +23,20 @@ gn_best    gn    The GN we measured best for its planning cost (``scripts/bench_
                  1.05 there but 0.24 instead of 0.21 in distribution). Tried and not kept: LayerNorm,
                  two hidden layers, input noise 0.02 (no gain), a 2- or 3-step loss (15-step error
                  -1%..-12% but one-step worse and 2-3x the training time).
+gn_fast    gn    gn_best made cheaper to plan with: (40,) hidden layers, edge and node latents 32, f_g
+                 (128,) -> 64, peak learning rate 4e-3, everything else (features, training,
+                 fine-tuning) as gn_best. 5.0 GFLOP per plan (K=1000, H=15) instead of 13.9; random
+                 shooting at K=1000, H=15 on 2 shared cores in 0.3x-0.6x gn_best's time depending on
+                 the other load (median of interleaved rounds 0.36x; on 1 thread 0.38x; mlp 0.27x /
+                 0.33x). Half-cheetah, 10k transitions, mean of seeds 0-2, one-step / 15-step norm:
+                 0.049 / 0.25 (gn_best 0.041 / 0.23, mlp 0.060 / 0.33); fine-tuned on the crippled
+                 joint 0.032 / 0.16 (gn_best 0.026 / 0.16, mlp 0.046 / 0.29). Measured on the way: at
+                 gn_best's learning rate 2e-3 the small GNs were 10-25% worse one-step (3e-3 worse
+                 too; 5e-3 to 8e-3 no better one-step and worse 15-step); hidden width matters more
+                 than the latents; hidden 32, latents 32, f_g (128,) -> 64 (4.2 GFLOP, 0.32x gn_best's
+                 time) gets 0.057 / 0.25 but 0.31 15-step after the crippled fine-tuning; hidden 48,
+                 latents 24, f_g as gn_best (6.1 GFLOP, 0.36x) 0.045 / 0.25. The time of these small
+                 GNs falls less than their FLOPs (fixed per-step costs).
 mlp        mlp   Nagabandi et al. 2017: concat(state, action) -> delta, (512, 512) ReLU, inputs and
                  targets standardised, Adam 1e-3, batch 512, 60 epochs, one-step MSE. Gets the same
                  root-relative x/y as gn_best (Nagabandi's Gym observations leave out the root x too).
@@ -32,7 +46,8 @@ mlp_paper  mlp   The mlp preset on the absolute state (world x/y), as the paper'
 =========  ====  =====================================================================================
 
 The default preset of an architecture (:data:`DEFAULT_PRESETS`) is ``gn_best`` for ``gn`` and
-``mlp`` for ``mlp``. ``finetune`` is what the benchmark uses to adapt a trained model to a fault.
+``mlp`` for ``mlp`` (``gn_fast`` is chosen by name). ``finetune`` is what the benchmark uses to
+adapt a trained model to a fault.
 """
 
 from __future__ import annotations
@@ -111,6 +126,40 @@ PRESETS: dict[str, Preset] = {
             grad_clip_norm=10.0,
         ),
         "best GN: normalised, root-relative, one-hot ids, (64,) blocks + wide f_g, Adam, small batches",
+    ),
+    "gn_fast": _preset(
+        "gn_fast",
+        ModelConfig(
+            architecture="gn",
+            features=FeatureConfig(normalise=True, relative_positions=True, node_ids=True, joint_ids=True, clip=10.0),
+            gn=GNConfig(
+                hidden=(40,),
+                edge_latent=32,
+                node_latent=32,
+                global_latent=64,
+                global_hidden=(128,),
+                final_global=False,
+            ),
+        ),
+        TrainConfig(
+            epochs=30,
+            batch_size=64,
+            learning_rate=4e-3,
+            optimizer="adam",
+            loss="normalised_mse",
+            lr_schedule="cosine",
+            grad_clip_norm=10.0,
+        ),
+        TrainConfig(
+            epochs=20,
+            batch_size=64,
+            learning_rate=5e-4,
+            optimizer="adam",
+            loss="normalised_mse",
+            lr_schedule="cosine",
+            grad_clip_norm=10.0,
+        ),
+        "cheaper GN for planning: (40,) blocks, latents 32, f_g (128,) -> 64, lr 4e-3; 0.36x gn_best's FLOPs",
     ),
     "mlp": _preset(
         "mlp",

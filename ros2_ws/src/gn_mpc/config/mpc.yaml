@@ -3,9 +3,9 @@ gn_mpc:
   ros__parameters:
     planner: cem               # random_shooting (the paper) | cem | mppi
     model: learned             # learned (gn_model/weights) | oracle (MuJoCo from gn_sim/robot_description + faults)
-    horizon: 15                # H, control steps of 0.05 s per candidate sequence
-    candidates: 1000           # K, per plan (random_shooting) or per iteration (cem, mppi)
-    iterations: 3              # cem / mppi iterations per plan (random_shooting ignores it)
+    horizon: 10                # H, control steps of 0.05 s per candidate sequence
+    candidates: 50             # K, per plan (random_shooting) or per iteration (cem, mppi); 42 ms with the GN
+    iterations: 2              # cem / mppi iterations per plan (random_shooting ignores it)
     random_steps: 0            # uniform random actions for the first N steps of the run
     device: cpu                # torch device of the planner and the learned model
     seed: 0

@@ -7,7 +7,7 @@ few minutes on 2 CPU cores; results go to a JSON file and a printed table. Secti
 1. headline: ``plan()`` wall time (objective construction included) at K candidates, H steps, for every
    planner x model; CEM/MPPI evaluate K sequences per iteration. The learned models are gn_model's presets with
    untrained weights (the cost of a forward pass does not depend on the weights): ``gn`` = the GN preset gn_model
-   measured best (``gn_best``), ``gn_fast`` = its smaller GN preset for planning (``gn_fast``: 3x fewer FLOPs),
+   measured best (``gn_best``), ``gn_fast`` = its smaller GN preset for planning (``gn_fast``: 0.36x the FLOPs),
    ``gn128`` = the naive baseline GN of the project's first measurement (hidden (128, 128), latents 128: about
    55 GFLOP per plan; timed with random shooting only), ``mlp`` = the (512, 512) MLP. ``vs gn128`` = time /
    (gn128's time per evaluated sequence x evaluations), measured in the same run; the optimised objective is also
@@ -223,8 +223,10 @@ class Bench:
         self.models: dict[str, torch.nn.Module] = {}
         self.notes: list[str] = []
         try:
+            wanted = {*config.models, *config.sweep_models, *(("gn",) if config.profile else ())}
             for name in LEARNED_MODELS:
-                self.models[name] = learned_model(name, self.sim.topology, seed=config.seed, device=self.device)
+                if name in wanted:  # only what a section uses
+                    self.models[name] = learned_model(name, self.sim.topology, seed=config.seed, device=self.device)
         except ImportError as error:  # gn_model not importable: learned models are skipped
             self.notes.append(f"gn_model unavailable ({error}); learned models skipped")
         self.results: dict[str, Any] = {"config": dataclasses.asdict(config), "notes": self.notes}
@@ -690,7 +692,7 @@ def parse_args(argv: list[str] | None = None) -> BenchConfig:
         if isinstance(default, bool):
             parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=default)
         elif isinstance(default, tuple):
-            kind = int if default and isinstance(default[0], int) else str
+            kind = int if (default and isinstance(default[0], int)) or field.name == "quality_horizons" else str
             parser.add_argument(
                 flag,
                 type=_tuple(kind),

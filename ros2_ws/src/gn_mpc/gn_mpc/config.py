@@ -16,11 +16,14 @@ class MPCConfig:
     model: str = "learned"
     """``learned``: the latest ``gn_model/weights``; ``oracle``: the true MuJoCo model from
     ``gn_sim/robot_description`` and ``gn_sim/faults`` (:mod:`gn_mpc.oracle`)."""
-    horizon: int = 15
+    horizon: int = 10
     """H, control steps (0.05 s each) per candidate sequence."""
-    candidates: int = 1000
-    """K, sequences per plan (random shooting) or per iteration (CEM, MPPI)."""
-    iterations: int = 3
+    candidates: int = 50
+    """K, sequences per plan (random shooting) or per iteration (CEM, MPPI). The defaults (CEM, H=10,
+    50 x 2) are the best point within 20 Hz on 2 CPU cores with the GN of the demo: 42 ms median per
+    action and 91 % of the return of 500 x 2 at 189 ms; random shooting with 1000 sequences reached 44 %
+    of it at 203 ms (``scripts/bench_planning`` quality runs, docs/notes/issue-4.md)."""
+    iterations: int = 2
     """Iterations per plan of CEM and MPPI (random shooting ignores it)."""
     random_steps: int = 0
     """Uniform random actions for the first this many control steps of the run (data collection), in addition
