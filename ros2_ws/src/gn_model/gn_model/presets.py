@@ -81,6 +81,25 @@ def _preset(name: str, model: ModelConfig, train: TrainConfig, finetune: TrainCo
     return Preset(dataclasses.replace(model, preset=name), train, finetune, description)
 
 
+_GN_BEST_MODEL = ModelConfig(
+    architecture="gn",
+    features=FeatureConfig(normalise=True, relative_positions=True, node_ids=True, joint_ids=True, clip=10.0),
+    gn=GNConfig(
+        hidden=(64,), edge_latent=64, node_latent=64, global_latent=128, global_hidden=(256,), final_global=False
+    ),
+)
+_GN_BEST_TRAIN = TrainConfig(
+    epochs=30,
+    batch_size=64,
+    learning_rate=2e-3,
+    optimizer="adam",
+    loss="normalised_mse",
+    lr_schedule="cosine",
+    grad_clip_norm=10.0,
+)
+_GN_BEST_FINETUNE = dataclasses.replace(_GN_BEST_TRAIN, epochs=20, learning_rate=5e-4)
+
+
 PRESETS: dict[str, Preset] = {
     "paper": _preset(
         "paper",
@@ -95,70 +114,21 @@ PRESETS: dict[str, Preset] = {
     ),
     "gn_best": _preset(
         "gn_best",
-        ModelConfig(
-            architecture="gn",
-            features=FeatureConfig(normalise=True, relative_positions=True, node_ids=True, joint_ids=True, clip=10.0),
-            gn=GNConfig(
-                hidden=(64,),
-                edge_latent=64,
-                node_latent=64,
-                global_latent=128,
-                global_hidden=(256,),
-                final_global=False,
-            ),
-        ),
-        TrainConfig(
-            epochs=30,
-            batch_size=64,
-            learning_rate=2e-3,
-            optimizer="adam",
-            loss="normalised_mse",
-            lr_schedule="cosine",
-            grad_clip_norm=10.0,
-        ),
-        TrainConfig(
-            epochs=20,
-            batch_size=64,
-            learning_rate=5e-4,
-            optimizer="adam",
-            loss="normalised_mse",
-            lr_schedule="cosine",
-            grad_clip_norm=10.0,
-        ),
+        _GN_BEST_MODEL,
+        _GN_BEST_TRAIN,
+        _GN_BEST_FINETUNE,
         "best GN: normalised, root-relative, one-hot ids, (64,) blocks + wide f_g, Adam, small batches",
     ),
     "gn_fast": _preset(
         "gn_fast",
-        ModelConfig(
-            architecture="gn",
-            features=FeatureConfig(normalise=True, relative_positions=True, node_ids=True, joint_ids=True, clip=10.0),
-            gn=GNConfig(
-                hidden=(40,),
-                edge_latent=32,
-                node_latent=32,
-                global_latent=64,
-                global_hidden=(128,),
-                final_global=False,
+        dataclasses.replace(
+            _GN_BEST_MODEL,
+            gn=dataclasses.replace(
+                _GN_BEST_MODEL.gn, hidden=(40,), edge_latent=32, node_latent=32, global_latent=64, global_hidden=(128,)
             ),
         ),
-        TrainConfig(
-            epochs=30,
-            batch_size=64,
-            learning_rate=4e-3,
-            optimizer="adam",
-            loss="normalised_mse",
-            lr_schedule="cosine",
-            grad_clip_norm=10.0,
-        ),
-        TrainConfig(
-            epochs=20,
-            batch_size=64,
-            learning_rate=5e-4,
-            optimizer="adam",
-            loss="normalised_mse",
-            lr_schedule="cosine",
-            grad_clip_norm=10.0,
-        ),
+        dataclasses.replace(_GN_BEST_TRAIN, learning_rate=4e-3),
+        _GN_BEST_FINETUNE,
         "cheaper GN for planning: (40,) blocks, latents 32, f_g (128,) -> 64, lr 4e-3; 0.36x gn_best's FLOPs",
     ),
     "mlp": _preset(
