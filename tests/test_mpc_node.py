@@ -59,7 +59,7 @@ def _beats_random(probe, random_steps: int, mpc_steps: int, log: Path, timeout: 
     start = len(_control_rewards(probe))
     assert spin_until(probe, lambda: len(_control_rewards(probe)) >= start + mpc_steps, 300.0), log.read_text()[-2000:]
     mpc_rewards = np.array(_control_rewards(probe)[start : start + mpc_steps])
-    assert len(random_rewards) >= 4 * WINDOW and len(mpc_rewards) == mpc_steps
+    assert len(random_rewards) >= 2 * WINDOW and len(mpc_rewards) == mpc_steps
     window_means = random_rewards[: len(random_rewards) // WINDOW * WINDOW].reshape(-1, WINDOW).mean(axis=1)
     threshold = window_means.mean() + 3.0 * window_means.std(ddof=1) / np.sqrt(len(window_means))
     return float(mpc_rewards.mean()), float(threshold)

@@ -110,8 +110,9 @@ def test_run_stack_end_to_end(tmp_path: Path) -> None:
             rewards.setdefault(state.episode, {})[state.step] = state.reward
     assert summary["total_steps"] == sum(len(steps) for steps in rewards.values()) >= 400
     for episode in summary["episodes"]:
-        assert episode["return"] == pytest.approx(sum(rewards[episode["episode"]].values()), abs=1e-9)
-        assert episode["steps"] == len(rewards[episode["episode"]])
+        steps = rewards.get(episode["episode"], {})  # the last episode may have only its reset state yet
+        assert episode["return"] == pytest.approx(sum(steps.values()), abs=1e-9)
+        assert episode["steps"] == len(steps)
     # the controller waited for the recorder: every control step's action is in the bag
     actions = {(a.episode, a.step) for a in messages["/gn_mpc/action"]}
     answered = {(e, s - 1) for e, steps in rewards.items() for s in steps}
