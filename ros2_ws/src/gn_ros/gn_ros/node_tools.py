@@ -22,7 +22,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy._rclpy_pybind11 import RCLError
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -194,8 +194,15 @@ class SubscriberGate:
         return self.open
 
 
-def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None) -> None:
+def spin_node(
+    node_factory: Callable[[], Node],
+    args: list[str] | None = None,
+    executor_for: Callable[[Node], Executor | None] | None = None,
+) -> None:
     """Init rclpy, build the node, spin until Ctrl-C/SIGTERM, then ``node.close()`` if it has one.
+
+    ``executor_for(node)`` may pick the executor (None: rclpy's default single-threaded one), e.g. a
+    :class:`gn_ros.hot_path.HotPathExecutor` for a node driven by one busy subscription.
 
     A node that stops itself (it shuts its context down) with a non-zero ``exit_code`` attribute
     makes the process exit with that status.
@@ -207,7 +214,7 @@ def spin_node(node_factory: Callable[[], Node], args: list[str] | None = None) -
     node = None
     try:
         node = node_factory()
-        rclpy.spin(node)
+        rclpy.spin(node, executor_for(node) if executor_for is not None else None)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RCLError:
