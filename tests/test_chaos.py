@@ -13,6 +13,7 @@ Real executables over real DDS, killed with SIGKILL (no chance to clean up):
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import signal
@@ -107,7 +108,10 @@ def test_sigkill_of_the_model_node_respawns_and_resumes(tmp_path: Path, ros_cont
             return spin_until(probe, lambda: launcher.poll() is None and condition(), timeout)
 
         mpc_version = lambda: int(probe.diagnostic_values("gn_mpc").get("weights_version", 0))  # noqa: E731
-        assert watch(lambda: mpc_version() >= 1 and states.global_step >= 400, 180.0), "no weights reached the mpc"
+        # (the probe's own latched subscription may match later than the controller's under load)
+        assert watch(lambda: mpc_version() >= 1 and states.global_step >= 400 and bool(probe.weights), 180.0), (
+            "no weights reached the mpc and the probe"
+        )
         version_before = max(w.version for w in probe.weights)
         model = next(r for r in launcher.processes if r.spec.name == "gn_model")
         # the node's own count of what it had received, once a second (diagnostics), with receive times
@@ -240,16 +244,24 @@ def test_sigkill_of_the_recorder_leaves_an_analysable_bag(tmp_path: Path, ros_co
     try:
         assert spin_until(probe, lambda: recorder_has_subscribed(probe), 30.0), "the recorder never subscribed"
         controller = start_node("gn_mpc", "mpc_node", FAST_MPC, tmp_path / "mpc.log")
-        # long enough that more than a flush period of stepped states lies before the kill
-        assert spin_until(probe, lambda: states.steps_until(time.monotonic() - 2.0) > 100, 120.0)
+        # The recorder's first state is whenever its subscription matched the simulator (discovery under
+        # load: seconds); read from the open bag. Go on until more than a flush period of stepped states
+        # after that lies before the kill.
+        first_recorded = FirstRecorded(bag)
+        def enough() -> bool:
+            first = first_recorded()
+            return first is not None and states.steps_until(time.monotonic() - 2.0) > first + 100
+
+        assert spin_until(probe, enough, 120.0), "the recorder wrote no stepped state"
         killed_at = time.monotonic()
         kill(recorder)
         assert not (bag / "metadata.yaml").exists()  # it never closed the bag
         data = read_bag(bag)
         assert data.warnings and "was not closed" in data.warnings[0]
         recorded = {s.global_step for s in data.states if s.step >= 1}
-        # what it had received up to a flush period (1 s) before the kill is on disk
-        assert len(recorded) >= states.steps_until(killed_at - 1.5) > 100
+        # every state it had received up to a flush period (1 s) before the kill is on disk
+        expected = set(range(min(recorded), states.steps_until(killed_at - 1.5) + 1))
+        assert len(expected) > 100 and not expected - recorded, sorted(expected - recorded)[:20]
     finally:
         probe.destroy_node()
         for process in (sim, controller):
@@ -257,6 +269,26 @@ def test_sigkill_of_the_recorder_leaves_an_analysable_bag(tmp_path: Path, ros_co
                 stop_node(process)
         if recorder.poll() is None:
             kill(recorder)
+
+
+class FirstRecorded:
+    """The global step of the first stepped state in a bag that is still being written (None: none yet);
+    read at most every 0.5 s."""
+
+    def __init__(self, bag: Path) -> None:
+        self.bag, self.first, self.read_at = bag, None, -math.inf
+
+    def __call__(self) -> int | None:
+        from gn_tools.analysis import read_bag
+
+        if self.first is None and time.monotonic() - self.read_at >= 0.5 and self.bag.exists():
+            self.read_at = time.monotonic()
+            try:
+                stepped = [s.global_step for s in read_bag(self.bag).states if s.step >= 1]
+            except Exception:  # noqa: BLE001 (a bag with no complete chunk yet)
+                stepped = []
+            self.first = min(stepped) if stepped else None
+        return self.first
 
 
 def recorder_has_subscribed(probe) -> bool:  # noqa: ANN001
@@ -276,14 +308,18 @@ def test_weights_for_another_robot_or_architecture_are_refused(tmp_path: Path, r
         assert spin_until(probe, lambda: probe.diagnostic_values("gn_mpc").get("states_answered", "0") != "0", 60.0)
         ant = build_model("mlp", None, robot_topology("ant"), seed=0)
         cheetah = build_model("mlp", None, robot_topology("half_cheetah"), seed=0)
+        log = tmp_path / "mpc.log"
+        assert spin_until(probe, lambda: publisher.get_subscription_count() >= 1, 30.0)
         for version, (model, architecture, robot) in enumerate(
             ((ant, "mlp", "ant"), (cheetah, "gn", "half_cheetah")), start=1
         ):
             message = ModelWeights(version=version, architecture=architecture, robot=robot)
             message.data = list(model_to_bytes(model))
             publisher.publish(message)
-        log = tmp_path / "mpc.log"
-        assert spin_until(probe, lambda: log.read_text().count("ignored weights") >= 2, 30.0), log.read_text()
+            # one at a time: a latched depth-1 writer replaces a message the reader has not taken yet
+            assert spin_until(probe, lambda v=version: log.read_text().count("ignored weights") >= v, 30.0), (
+                log.read_text()
+            )
         text = log.read_text()
         assert "not the simulated 'half_cheetah'" in text and "says 'gn' for 'half_cheetah' but holds a 'mlp'" in text
         probe.diagnostics.clear()

@@ -67,6 +67,7 @@ class ModelNode(Node):
         self.exit_code = 0
         self.pairer = TransitionPairer(self.buffer.next_episode_id)
         self.last_sequence: int | None = None
+        self.state_publishers: frozenset[bytes] | None = None
         self.described = False  # a description of the robot this node's data and model fit arrived
         self.model: ForwardModel | None = None
         self.version = 0
@@ -81,7 +82,7 @@ class ModelNode(Node):
         self.weights_pub = self.create_publisher(ModelWeights, "gn_model/weights", LATCHED_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, "diagnostics", DIAGNOSTICS_QOS)
         # A deep queue: the training thread shares the GIL, and no transition may be dropped.
-        self.create_subscription(RobotState, "gn_sim/state", self.on_state, STATE_BUFFER_QOS)
+        self.state_subscription = self.create_subscription(RobotState, "gn_sim/state", self.on_state, STATE_BUFFER_QOS)
         self.create_subscription(String, "gn_sim/robot_description", self.on_description, LATCHED_QOS)
         self.create_service(Trigger, "gn_model/save", self.on_save)
         self.create_timer(config.flush_period, self.buffer.flush)
@@ -160,12 +161,23 @@ class ModelNode(Node):
     # --- data ----------------------------------------------------------------------------
     def on_state(self, msg: RobotState, info: dict | None = None) -> None:
         # A simulator restarted (killed and started again) counts its steps afresh and may, by chance,
-        # continue exactly where the old one stopped; its publisher's sequence numbers do not.
+        # continue exactly where the old one stopped: a node that matched the new one late gets its step
+        # k + 1 after the old one's step k. Two signs of another stream break the chain: a gap in the
+        # publisher's sequence numbers, and a change in the set of publishers of the topic (their DDS
+        # ids; a message does not say which writer sent it, and a new writer's numbers may, by chance,
+        # continue the old one's). About 50 us per state.
         sequence = (info or {}).get("publication_sequence_number")
         if sequence is not None:
             if self.last_sequence is not None and sequence != self.last_sequence + 1:
                 self.pairer.break_chain()
             self.last_sequence = sequence
+        publishers = frozenset(
+            bytes(endpoint.endpoint_gid)
+            for endpoint in self.get_publishers_info_by_topic(self.state_subscription.topic_name)
+        )
+        if self.state_publishers is not None and publishers != self.state_publishers:
+            self.pairer.break_chain()
+        self.state_publishers = publishers
         try:
             self._check_graph(msg)
             state = state_vector_from_msg(msg)

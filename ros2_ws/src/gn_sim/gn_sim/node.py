@@ -15,6 +15,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from gn_interfaces.msg import Action, FaultStatus, RobotState
 from gn_interfaces.srv import ApplyPerturbation, ClearFaults, CrippleJoint, SetTerrain
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
@@ -43,6 +44,7 @@ from gn_sim.config import PARAMETER_CHOICES, PARAMETER_RANGES, SimConfig
 from gn_sim.simulator import Simulator
 
 WARN_PERIOD_S = 5.0
+STATUS_ACK_TIMEOUT_S = 0.2
 SCENE_TIME_TOLERANCE_S = 1e-6  # sim times are sums of 0.01 s substeps: 0.1 may come out as 0.0999...
 
 
@@ -68,7 +70,7 @@ class SimNode(Node):
         self.clock_pub = self.create_publisher(Clock, "clock", CLOCK_QOS)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, "diagnostics", DIAGNOSTICS_QOS)
         self.scene_pub = self.create_publisher(MarkerArray, "gn_sim/scene", SCENE_QOS)
-        self.create_subscription(Action, "gn_sim/action", self.on_action, ACTION_QOS)
+        self.action_subscription = self.create_subscription(Action, "gn_sim/action", self.on_action, ACTION_QOS)
         self.create_service(CrippleJoint, "gn_sim/cripple_joint", self.on_cripple_joint)
         self.create_service(ApplyPerturbation, "gn_sim/apply_perturbation", self.on_apply_perturbation)
         self.create_service(SetTerrain, "gn_sim/set_terrain", self.on_set_terrain)
@@ -90,6 +92,7 @@ class SimNode(Node):
         self.next_scene_time = -math.inf
         self.scene_full_left = 0
         self.scene_subscribers = 0
+        self.status_change_unacked = False
         self.publish_world()
         self.publish_state(self.sim.last)
         if self.config.mode == "lockstep":
@@ -105,7 +108,20 @@ class SimNode(Node):
 
     def publish_faults(self) -> None:
         self.sim.take_fault_changes()  # the current status supersedes them
-        self.faults_pub.publish(faults_to_msg(self.sim.faults, self.sim.sim_time))
+        self.publish_status(faults_to_msg(self.sim.faults, self.sim.sim_time), change=False)
+
+    def publish_status(self, msg: FaultStatus, change: bool) -> None:
+        """Publish a fault status; a change is never overwritten before every reader has it.
+
+        The topic's writer keeps one message (latched, depth 1, as the contract says), and a reliable
+        keep_last writer drops an unacknowledged message that a newer one replaces: under load a fault
+        and the clear two steps later would reach a recorder as the clear alone. So before replacing a
+        change, wait (bounded: a dead reader must not stall the simulation) until the readers acked it.
+        """
+        if self.status_change_unacked:
+            self.faults_pub.wait_for_all_acked(Duration(seconds=STATUS_ACK_TIMEOUT_S))
+        self.faults_pub.publish(msg)
+        self.status_change_unacked = change
 
     def publish_changes(self) -> None:
         """After anything that may have changed the world or the faults: publish what changed.
@@ -118,7 +134,7 @@ class SimNode(Node):
             self.description_pub.publish(String(data=self.sim.mjcf))
         changes = self.sim.take_fault_changes()
         for sim_time, status in changes:
-            self.faults_pub.publish(faults_to_msg(status, sim_time))
+            self.publish_status(faults_to_msg(status, sim_time), change=True)
         if not changes and self.sim.faults.perturbations:
             self.publish_faults()  # their remaining time counts down every step
 
