@@ -10,8 +10,9 @@ import pytest
 from ros_helpers import REPO
 
 SCRIPTS = sorted(p.name for p in (REPO / "scripts").iterdir() if p.is_file() and os.access(p, os.X_OK))
-LIMIT_S = 3.0
-"""About 2 s, with room for a loaded 2-core machine."""
+LIMIT_S = 30.0
+"""Not a speed target (about 2 s on a quiet machine; 4 s seen under load): a --help that set up the
+workspace or imported the whole stack would take minutes."""
 SLOW_HELP: dict[str, str] = {}
 """Commands whose --help is known to take longer, and why (their usage is still checked)."""
 

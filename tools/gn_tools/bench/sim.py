@@ -18,6 +18,7 @@ import rclpy
 from gn_interfaces.msg import Action, RobotState
 from rclpy.node import Node
 
+from gn_ros.hot_path import HotPathExecutor
 from gn_ros.node_tools import ACTION_QOS, STATE_QOS
 from gn_tools.jsonio import dumps
 from gn_tools.progress import ProgressTracker
@@ -39,7 +40,7 @@ class Responder(Node):
         self.stamps: list[float] = []
         self.cpu_marks: dict[int, float] = {}
         self.sim_pid = 0
-        self.create_subscription(RobotState, "gn_sim/state", self.on_state, STATE_QOS)
+        self.subscription = self.create_subscription(RobotState, "gn_sim/state", self.on_state, STATE_QOS)
 
     def on_state(self, msg: RobotState) -> None:
         key = (msg.episode, msg.step)
@@ -71,6 +72,9 @@ def main() -> None:
     )
     rclpy.init()
     responder = Responder(6 if args.robot == "half_cheetah" else 8)
+    # the responder answers on the fast path too, so that the simulator is what is measured
+    executor = HotPathExecutor(responder.subscription)
+    executor.add_node(responder)
     tracker = ProgressTracker(200 + args.steps, phase="warm-up")  # on stderr: stdout is the JSON result
     responder.sim_pid = sim.pid
     responder.cpu_marks = {200: 0.0, 200 + args.steps: 0.0}  # CPU of the sim over the timed steps
@@ -79,14 +83,17 @@ def main() -> None:
         while len(responder.stamps) < 200 + args.steps and time.monotonic() < deadline:
             if sim.poll() is not None:
                 raise SystemExit(f"sim_node exited with status {sim.returncode} (see its messages above)")
-            rclpy.spin_once(responder, timeout_sec=0.1)
+            executor.spin_once(timeout_sec=0.1)
             if len(responder.stamps) - tracker.state.done >= 50:
                 phase = "warm-up" if len(responder.stamps) < 200 else "timing"
                 tracker.advance(len(responder.stamps) - tracker.state.done, phase=phase)
     finally:
         tracker.close()
-        os.killpg(sim.pid, signal.SIGTERM)
-        sim.wait(10)
+        if sim.poll() is None:
+            os.killpg(sim.pid, signal.SIGTERM)
+            sim.wait(10)
+    if len(responder.stamps) < 200 + args.steps:
+        raise SystemExit(f"only {len(responder.stamps)} of {200 + args.steps} steps before the deadline")
     stamps = responder.stamps[200:]
     size = max(1, len(stamps) // args.windows)
     rates = [

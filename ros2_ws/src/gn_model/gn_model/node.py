@@ -68,6 +68,7 @@ class ModelNode(Node):
         self.pairer = TransitionPairer(self.buffer.next_episode_id)
         self.last_sequence: int | None = None
         self.state_publishers: frozenset[bytes] | None = None
+        self.training_s_total = 0.0
         self.described = False  # a description of the robot this node's data and model fit arrived
         self.model: ForwardModel | None = None
         self.version = 0
@@ -252,9 +253,11 @@ class ModelNode(Node):
         )
         self.publish_weights()
         self.save_checkpoint()
+        spent = time.monotonic() - self.training_started
+        self.training_s_total += spent
         self.get_logger().info(
             f"weights v{self.version}: train {self.train_loss:.4g} validation {self.validation_loss:.4g} "
-            f"({time.monotonic() - self.training_started:.1f} s, {result.epochs} epochs)"
+            f"({spent:.1f} s, {result.epochs} epochs)"
         )
 
     def publish_weights(self) -> None:
@@ -296,6 +299,8 @@ class ModelNode(Node):
             "weights_version": self.version,
             "training": self.training is not None,
             "ignored_states": self.pairer.ignored,
+            "training_s_total": self.training_s_total,
+            "process_cpu_s": time.process_time(),
         }
         self.diagnostics_pub.publish(diagnostics(self, values))
 

@@ -362,6 +362,7 @@ class MPCNode(Node):
             "model": self.config.model,
             "states_answered": self.states_answered,
             "planned_from_step": self.planned_from_step,
+            "process_cpu_s": time.process_time(),
         }
         self.diagnostics_pub.publish(diagnostics(self, values))
 

@@ -169,6 +169,7 @@ class PolicyNode(Node):
             "policy": self.policy_label,
             "act_ms_p50": float(np.percentile(times, 50)),
             "act_ms_p99": float(np.percentile(times, 99)),
+            "process_cpu_s": time.process_time(),
         }
         self.diagnostics_pub.publish(diagnostics(self, values))
 

@@ -6,6 +6,7 @@ Needs the generated message classes (ROS), not rclpy; shared by every node and t
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -55,6 +56,100 @@ def state_to_msg(
     msg.terminated = bool(result.terminated)
     msg.truncated = bool(result.truncated)
     return msg
+
+
+_ENCAPSULATION = b"\x00\x01\x00\x00"  # classic CDR, little endian (what rmw serializes and bags hold)
+
+
+class StateSerializer:
+    """``gn_sim/state`` messages as CDR bytes straight from a :class:`StepResult` (``publish(bytes)``).
+
+    Building a RobotState of Pose/Twist objects and converting it to C costs more than the physics of
+    a control step (about 130 us for the half-cheetah); this writes the same bytes that
+    ``serialize_message(state_to_msg(...))`` gives (a test compares them) with the names packed once.
+    """
+
+    def __init__(self, robot: str, body_names: tuple[str, ...], joint_names: tuple[str, ...]) -> None:
+        self.num_bodies, self.num_joints = len(body_names), len(joint_names)
+        writer = _Cdr()
+        writer.uint32(0)  # stamp placeholders: sec, nanosec (offsets 0 and 4)
+        writer.uint32(0)
+        writer.string("world")
+        writer.string(robot)
+        writer.align(4)
+        self._episode_at = len(writer.data)  # episode: uint32
+        writer.uint32(0)
+        writer.align(8)
+        self._steps_at = len(writer.data)  # step, global_step: uint64
+        writer.data += bytes(16)
+        writer.uint32(self.num_bodies)
+        for name in body_names:
+            writer.string(name)
+        writer.uint32(self.num_bodies)  # body_poses
+        writer.align(8)
+        self._prefix = bytes(writer.data)
+        self._poses_at = len(self._prefix)
+        # body_twists' count follows the poses (7 doubles each: offset stays 8-aligned), then their doubles
+        twists = _Cdr(start=self._poses_at + 56 * self.num_bodies)
+        twists.uint32(self.num_bodies)
+        twists.align(8)
+        self._twists_count = bytes(twists.data)
+        names = _Cdr(start=twists.start + len(twists.data) + 48 * self.num_bodies)
+        names.uint32(self.num_joints)
+        for name in joint_names:
+            names.string(name)
+        self._joint_names = bytes(names.data)
+        self._after_names = names.start + len(names.data)
+
+    def serialize(self, result: StepResult) -> bytes:
+        """CDR bytes of ``state_to_msg(result, ...)``."""
+        bodies = result.bodies
+        stamp = time_msg(result.sim_time)
+        body = bytearray(self._prefix)
+        struct.pack_into("<iI", body, 0, stamp.sec, stamp.nanosec)
+        struct.pack_into("<I", body, self._episode_at, int(result.episode))
+        struct.pack_into("<QQ", body, self._steps_at, int(result.step), int(result.global_step))
+        quaternions = bodies["quaternions"]  # w, x, y, z -> the message's x, y, z, w
+        poses = np.concatenate((bodies["positions"], quaternions[:, 1:], quaternions[:, :1]), axis=1)
+        body += np.ascontiguousarray(poses, dtype="<f8").tobytes()
+        body += self._twists_count
+        twists = np.concatenate((bodies["linear_velocities"], bodies["angular_velocities"]), axis=1)
+        body += np.ascontiguousarray(twists, dtype="<f8").tobytes()
+        body += self._joint_names
+        tail = _Cdr(start=self._after_names)
+        for values in (bodies["joint_positions"], bodies["joint_velocities"], result.applied_action):
+            tail.doubles(values)
+        tail.align(8)
+        tail.data += struct.pack("<d??", float(result.reward), bool(result.terminated), bool(result.truncated))
+        body += tail.data
+        return _ENCAPSULATION + bytes(body)
+
+
+class _Cdr:
+    """Classic little-endian CDR; alignment counts from ``start``, the body offset of the first byte."""
+
+    def __init__(self, start: int = 0) -> None:
+        self.start = start
+        self.data = bytearray()
+
+    def align(self, size: int) -> None:
+        self.data += bytes(-(self.start + len(self.data)) % size)
+
+    def uint32(self, value: int) -> None:
+        self.align(4)
+        self.data += struct.pack("<I", value)
+
+    def string(self, text: str) -> None:
+        encoded = text.encode()
+        self.uint32(len(encoded) + 1)
+        self.data += encoded + b"\x00"
+
+    def doubles(self, values: np.ndarray) -> None:
+        values = np.asarray(values, dtype="<f8").reshape(-1)
+        self.uint32(values.size)
+        if values.size:
+            self.align(8)
+            self.data += values.tobytes()
 
 
 def bodies_from_msg(msg: RobotState) -> dict[str, np.ndarray]:

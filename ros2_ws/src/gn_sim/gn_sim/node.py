@@ -29,7 +29,7 @@ from gn_robot.faults import FaultError, FaultRequest
 from gn_robot.layout import StepResult
 from gn_robot.scene import SceneTracker
 from gn_ros.hot_path import HotPathExecutor
-from gn_ros.messages import faults_to_msg, state_to_msg, time_msg
+from gn_ros.messages import StateSerializer, faults_to_msg, time_msg
 from gn_ros.node_tools import (
     ACTION_QOS,
     CLOCK_QOS,
@@ -79,6 +79,7 @@ class SimNode(Node):
         self.create_service(ClearFaults, "gn_sim/clear_faults", self.on_clear_faults)
         self.create_service(Trigger, "gn_sim/reset", self.on_reset)
 
+        self.state_serializer = StateSerializer(self.config.robot, topology.body_names, topology.joint_names)
         self.held_action = np.zeros(topology.action_dim)
         self.last_action_wall = time.monotonic()
         self.controller_silent = False
@@ -142,7 +143,7 @@ class SimNode(Node):
 
     def publish_state(self, result: StepResult) -> None:
         topology = self.sim.topology
-        self.state_pub.publish(state_to_msg(result, self.config.robot, topology.body_names, topology.joint_names))
+        self.state_pub.publish(self.state_serializer.serialize(result))  # = state_to_msg(...), as CDR bytes
         joints = JointState()
         joints.header.stamp = time_msg(result.sim_time)
         joints.name = list(topology.joint_names)
@@ -262,6 +263,7 @@ class SimNode(Node):
             "terrain": self.sim.faults.terrain,
             "controller_silent": self.controller_silent,
             "step_limit_reached": self.at_step_limit,
+            "process_cpu_s": time.process_time(),
         }
         level, message = (1, "controller silent: applying the zero action") if self.controller_silent else (0, "ok")
         self.diagnostics_pub.publish(diagnostics(self, values, message, level))
