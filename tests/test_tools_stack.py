@@ -47,7 +47,14 @@ def test_run_stack_end_to_end(tmp_path: Path) -> None:
                         "train_every": 100,
                         "epochs_per_update": 2,
                     },
-                    "gn_mpc": {"model": "learned", "planner": "random_shooting", "candidates": 20, "horizon": 3},
+                    # wait_for_weights: the run plans even when DDS matches the latched weights late (load)
+                    "gn_mpc": {
+                        "model": "learned",
+                        "planner": "random_shooting",
+                        "candidates": 20,
+                        "horizon": 3,
+                        "wait_for_weights": True,
+                    },
                 },
                 "stop_timeout": 5.0,
             }

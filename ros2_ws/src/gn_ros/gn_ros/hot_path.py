@@ -30,9 +30,9 @@ class HotPathExecutor(SingleThreadedExecutor):
     """Single-threaded executor with a fast path for ``hot`` (see the module docstring)."""
 
     def __init__(self, hot: Subscription, full_turn_period_s: float = 0.005, context: Context | None = None) -> None:
+        super().__init__(context=context)  # first: a half-built executor would fail in its __del__
         if not full_turn_period_s > 0:
             raise ValueError("full_turn_period_s must be > 0")
-        super().__init__(context=context)
         self._hot = hot
         self._period = full_turn_period_s
         self._next_full_turn = 0.0
