@@ -51,6 +51,8 @@ def test_tiny_trpo_training_writes_result_logs_and_a_checkpoint(trained: Path) -
     assert result["algorithm"] == "trpo" and result["samples"] == 256 and result["seed"] == 0
     assert [e["samples"] for e in result["evaluations"]] == [0, 128, 256]
     assert all(len(e["returns"]) == 1 for e in result["evaluations"]) and len(result["random_returns"]) == 1
+    logged = [json.loads(line) for line in (trained / "evaluations.jsonl").read_text().splitlines()]
+    assert logged == result["evaluations"]  # written as they happened: a run that dies keeps them
     assert result["samples_per_s"] > 0 and result["wall_s"] >= result["train_wall_s"] > 0
     assert result["git"]["commit"] and result["command"] == "test"
     assert result["policy_config"]["hidden_sizes"] == [512, 512] and result["trpo_config"]["n_steps"] == 128

@@ -10,7 +10,8 @@ policy of :mod:`gn_policy.nervenet`. Every ``--eval-every`` samples the current 
 written; uniform random actions are evaluated once on the same episodes, for comparison.
 
 ``<out>`` holds ``checkpoint.pt`` (load it with ``policy_node`` parameter ``checkpoint``), ``logs/``
-(sb3's ``progress.csv`` and TensorBoard event files: ``tensorboard --logdir <out>/logs``) and, when the
+(sb3's ``progress.csv`` and TensorBoard event files: ``tensorboard --logdir <out>/logs``),
+``evaluations.jsonl`` (one line per evaluation as it happens: a run that dies keeps them) and, when the
 run finishes, ``result.json``: the returns of every evaluation, wall time, samples/s, the command, the
 seed and the git commit. Training uses one CPU thread unless ``--threads`` says otherwise.
 
@@ -245,6 +246,8 @@ def train(run: TrainingRun, command: str = "") -> dict[str, Any]:
             "wall_s": round(time.perf_counter() - started, 1),
         }
         evaluations.append(entry)
+        with open(out / "evaluations.jsonl", "a", encoding="utf-8") as log:  # kept if the run dies before result.json
+            log.write(json.dumps(entry) + "\n")
         model.logger.record("eval/mean_return", entry["mean_return"])
         model.logger.dump(samples)
         train_s = time.perf_counter() - started - eval_wall[0]
