@@ -81,8 +81,19 @@ def _beats_random(probe, random_steps: int, mpc_steps: int, log: Path, timeout: 
     return float(mpc_rewards.mean()), float(threshold)
 
 
+def probe_hearing_the_simulator(name: str) -> object:
+    """A probe that already receives the (waiting, lockstep) simulator's states: the controller is started
+    after it, so that the probe hears the random phase from its first step. (A subscription's own side of
+    a DDS match can come later than the publisher's under load: a probe created together with the
+    controller missed a whole fast random phase once.)"""
+    probe = Probe(name)
+    assert spin_until(probe, lambda: bool(probe.states), 60.0), "the probe never heard the simulator"
+    return probe
+
+
 def test_mpc_node_on_the_oracle_runs_forward_faster_than_random(tmp_path, ros_context) -> None:  # noqa: ANN001
-    sim = start_node("gn_sim", "sim_node", {"seed": 3}, tmp_path / "sim.log")
+    sim = start_node("gn_sim", "sim_node", {"seed": 3, "action_timeout": 0.2}, tmp_path / "sim.log")
+    probe = probe_hearing_the_simulator("mpc_probe")
     mpc = start_node(
         "gn_mpc",
         "mpc_node",
@@ -97,7 +108,6 @@ def test_mpc_node_on_the_oracle_runs_forward_faster_than_random(tmp_path, ros_co
         },
         tmp_path / "mpc.log",
     )
-    probe = Probe("mpc_probe")
     try:
         mpc_mean, threshold = _beats_random(probe, RANDOM_STEPS, MPC_STEPS, tmp_path / "mpc.log", 180.0)
         diagnostics = probe.diagnostic_values("gn_mpc")
@@ -117,7 +127,8 @@ def test_mpc_node_on_the_online_learned_gn_runs_forward_faster_than_random(tmp_p
     5000 transitions had been only level with random actions (-0.07, -0.02), against -0.08 and -0.43
     for random actions (docs/notes/issue-4.md); 3000 transitions were not reliably better than random.
     """
-    sim = start_node("gn_sim", "sim_node", {"seed": 3}, tmp_path / "sim.log")
+    sim = start_node("gn_sim", "sim_node", {"seed": 3, "action_timeout": 0.2}, tmp_path / "sim.log")
+    probe = probe_hearing_the_simulator("mpc_probe")
     model = start_node(
         "gn_model",
         "model_node",
@@ -141,7 +152,6 @@ def test_mpc_node_on_the_online_learned_gn_runs_forward_faster_than_random(tmp_p
         },
         tmp_path / "mpc.log",
     )
-    probe = Probe("mpc_probe")
     try:
         mpc_mean, threshold = _beats_random(
             probe, LEARNED_RANDOM_STEPS, LEARNED_MPC_STEPS, tmp_path / "model.log", 900.0
