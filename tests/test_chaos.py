@@ -116,7 +116,9 @@ def test_sigkill_of_the_model_node_respawns_and_resumes(tmp_path: Path, ros_cont
         model = next(r for r in launcher.processes if r.spec.name == "gn_model")
         # the node's own count of what it had received, once a second (diagnostics), with receive times
         sizes = DatasetSizes(probe)
-        assert watch(lambda: len(sizes.reports) >= 3, 30.0)
+        # a report received more than a second before the kill (reports queued while the probe was busy
+        # arrive together: three of them are not enough)
+        assert watch(lambda: len(sizes.reports) >= 3 and sizes.reports[0][0] <= time.monotonic() - 1.5, 30.0)
         killed_at, step_at_kill = time.monotonic(), states.global_step
         os.killpg(model.process.pid, signal.SIGKILL)
         # the controller plans on the last weights while the model node is gone: the run goes on
