@@ -35,6 +35,7 @@ def _bag() -> BagData:
                 "gn_mpc",
                 {
                     "mode": mode,
+                    "planned_from_step": "101" if mode == "mpc" else "-1",  # the first planned state
                     "plan_ms_p50": str(40 + second),
                     "plan_ms_p99": str(90 + second),
                     "process_cpu_s": str(3.0 * second),
@@ -50,7 +51,7 @@ def _bag() -> BagData:
 
 def test_rates_per_phase_plan_times_cpu_and_curve() -> None:
     metrics = loop_metrics(_bag(), random_steps=100)
-    assert metrics["samples"] == 200 and metrics["last_global_step"] == 200
+    assert metrics["samples"] == 200 and metrics["last_global_step"] == 200 and metrics["planned_from_step"] == 101
     rates = metrics["samples_per_s"]
     assert rates["random"] == pytest.approx(200.0, rel=1e-6)
     assert rates["planned"] == pytest.approx(20.0, rel=1e-6)

@@ -8,7 +8,9 @@ anything with ``--set NODE.NAME:=VALUE``), run in lockstep for ``--samples`` con
 recorded. From the bag it reports:
 
 - samples (control steps) per second of each phase, from the states' receive times, and the wall
-  time of the run; the planned phase's rate projected to 100k samples (a projection, said so);
+  time of the run; the planned phase (from the controller's ``planned_from_step``: it waits for the
+  first weights after the random phase, ``wait_for_weights``) includes the waits for retraining; its
+  rate projected to 100k samples (a projection, said so);
 - the controller's plan time (its ``plan_ms_p50``/``plan_ms_p99`` diagnostics over the planned phase);
 - CPU seconds of every node (their ``process_cpu_s`` diagnostics): the planner/trainer split;
 - retraining: how many, and their total wall time (``training_s_total``);
@@ -80,8 +82,14 @@ def loop_metrics(data: Any, random_steps: int) -> dict[str, Any]:
     for record in stepped:  # a state may be recorded twice (a repeat while waiting): keep its first receipt
         firsts.setdefault(record[1], record)
     states = sorted(firsts.values(), key=lambda record: record[1])
-    random_phase = [(t, g) for t, g, _ in states if g <= random_steps]
-    planned_phase = [(t, g) for t, g, _ in states if g > random_steps]
+    # the planned phase starts at the first state the controller answered with a plan (its diagnostics);
+    # before it every action was random (or the lockstep simulator waited for the first weights)
+    planned_from = [_float(r.values.get("planned_from_step")) for r in data.diagnostics if r.hardware_id == "gn_mpc"]
+    started = [int(p) for p in planned_from if math.isfinite(p) and p >= 0]
+    planned_from_step = min(started) if started else None
+    boundary = planned_from_step if planned_from_step is not None else math.inf
+    random_phase = [(t, g) for t, g, _ in states if g <= min(random_steps, boundary)]
+    planned_phase = [(t, g) for t, g, _ in states if g > boundary]
     planned_rate = _rate(planned_phase)
     curve: dict[int, float] = {}
     for _, global_step, reward in states:
@@ -100,6 +108,7 @@ def loop_metrics(data: Any, random_steps: int) -> dict[str, Any]:
     wall_s = (states[-1][0] - states[0][0]) / 1e9 if len(states) > 1 else math.nan
     return {
         "samples": len(states),
+        "planned_from_step": planned_from_step,
         "last_global_step": states[-1][1] if states else 0,
         "wall_s": round(wall_s, 2),
         "samples_per_s": {
@@ -130,7 +139,8 @@ def table(metrics: dict[str, Any]) -> str:
     rates, plan, cpu = metrics["samples_per_s"], metrics["plan_ms"], metrics["cpu_s"]
     total_cpu = sum(v for v in cpu.values() if v is not None) or math.nan
     lines = [
-        f"samples {metrics['samples']} in {metrics['wall_s']} s of wall time",
+        f"samples {metrics['samples']} in {metrics['wall_s']} s of wall time; planning from global step "
+        f"{metrics['planned_from_step']}",
         f"samples/s: random {rates['random']}, planned {rates['planned']}, whole run {rates['whole']}",
         f"100k samples at the planned rate (projected): {metrics['projected_100k_wall_min']} min",
         f"plan ms: p50 {plan['p50_median']} (median of {plan['reports']} reports), p99 {plan['p99_max']} (max)",
@@ -151,6 +161,7 @@ def main(argv: list[str] | None = None) -> int:
     run_dir = args.run_dir or timestamped(RUNS, "bench_loop_")
     overrides = [
         f"mpc.random_steps:={args.random_steps}",
+        "mpc.wait_for_weights:=true",  # the paper's protocol: plan from the first trained model on, never random after
         f"model.train_every:={args.train_every}",
         f"model.epochs_per_update:={args.epochs}",
         *args.set,
