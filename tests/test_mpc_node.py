@@ -170,6 +170,7 @@ def test_mpc_node_waits_for_the_action_subscribers_it_was_told_of(tmp_path, ros_
     from diagnostic_msgs.msg import DiagnosticArray
     from gn_interfaces.msg import Action, RobotState
     from rclpy.node import Node
+    from rclpy.qos import QoSProfile
 
     from gn_ros.node_tools import ACTION_QOS, STATE_QOS
 
@@ -192,7 +193,12 @@ def test_mpc_node_waits_for_the_action_subscribers_it_was_told_of(tmp_path, ros_
         _wait_while_held_back(watcher, states, diagnostics)
         assert {s.step for s in states} == {0}, "the controller acted with only the simulator subscribed"
         # the second subscriber of gn_sim/action (a recorder, say) opens the gate
-        watcher.create_subscription(Action, "gn_sim/action", actions.append, ACTION_QOS)
+        # deep like a recorder's (1000): with ACTION_QOS's 10, a watcher that lags behind the fast lockstep
+        # run loses its oldest actions from its own queue (seen: the first one it took was for step 32)
+        deep = QoSProfile(
+            depth=1000, history=ACTION_QOS.history, reliability=ACTION_QOS.reliability, durability=ACTION_QOS.durability
+        )
+        watcher.create_subscription(Action, "gn_sim/action", actions.append, deep)
         assert spin_until(watcher, lambda: max(s.step for s in states) >= 10, 60.0), (tmp_path / "mpc.log").read_text()
         assert actions and actions[0].step == 0  # the first action recorded is the one for step 0
     finally:

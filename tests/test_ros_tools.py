@@ -67,7 +67,7 @@ def test_out_of_range_or_mistyped_values_raise_value_error(node) -> None:  # noq
         declare_config(node({"seed": "zero"}), SimConfig)
 
 
-def test_subscriber_gate_opens_a_grace_period_after_the_count_and_on_timeout(monkeypatch) -> None:  # noqa: ANN001
+def test_subscriber_gate_opens_on_the_count_or_on_timeout(monkeypatch) -> None:  # noqa: ANN001
     import time
 
     from gn_ros.node_tools import SubscriberGate
@@ -93,16 +93,15 @@ def test_subscriber_gate_opens_a_grace_period_after_the_count_and_on_timeout(mon
             return self.count
 
     publisher = FakePublisher()
-    gate = SubscriberGate(FakeNode(), publisher, required=2, timeout=60.0, grace=1.0)
+    gate = SubscriberGate(FakeNode(), publisher, required=2, timeout=60.0)
+    assert not gate.ready()
+    publisher.count = 1
+    now[0] = 0.5
     assert not gate.ready()
     publisher.count = 2
-    now[0] = 0.5
-    assert not gate.ready()  # the count is reached: the subscribers' side of the match gets a second
-    now[0] = 1.4
-    assert not gate.ready()
-    now[0] = 1.6
+    now[0] = 0.7
     assert gate.ready() and gate.ready()
-    assert any("2 subscriber(s) of gn_sim/action matched after 0.50 s" in line for line in lines)
+    assert any("2 subscriber(s) of gn_sim/action matched after 0.70 s" in line for line in lines)
     late = SubscriberGate(FakeNode(), FakePublisher(), required=1, timeout=5.0)
     now[0] = 10.0
     assert not late.ready()

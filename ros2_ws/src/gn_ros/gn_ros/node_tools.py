@@ -162,26 +162,12 @@ class SubscriberGate:
     DDS discovery of a process started later (a recorder) can take seconds while a lockstep run
     steps hundreds of times; a controller that waits for its subscribers gets every action
     recorded. After ``timeout`` seconds it opens anyway, with a warning.
-
-    The count is the publisher's side of each match; the subscriber's side can come later on a busy
-    machine, and a volatile subscriber gets nothing published before its own side matched (seen: a
-    recorder whose first action was step 6). So the gate opens ``grace`` seconds after the count is
-    reached.
     """
 
-    def __init__(
-        self,
-        node: Node,
-        publisher: Any,
-        required: int,
-        timeout: float,
-        topic: str = "gn_sim/action",
-        grace: float = 1.0,
-    ) -> None:
+    def __init__(self, node: Node, publisher: Any, required: int, timeout: float, topic: str = "gn_sim/action") -> None:
         self.node, self.publisher, self.topic = node, publisher, topic
-        self.required, self.timeout, self.grace = int(required), float(timeout), float(grace)
+        self.required, self.timeout = int(required), float(timeout)
         self.started: float | None = None
-        self.matched_at: float | None = None
         self.open = self.required == 0
 
     def ready(self) -> bool:
@@ -198,10 +184,8 @@ class SubscriberGate:
             self.started = now
             logger.info(f"waiting for {self.required} subscriber(s) of {topic} before acting ({matched} matched)")
         if matched >= self.required:
-            if self.matched_at is None:
-                self.matched_at = now
-                logger.info(f"{matched} subscriber(s) of {topic} matched after {now - self.started:.2f} s")
-            self.open = now - self.matched_at >= self.grace
+            logger.info(f"{matched} subscriber(s) of {topic} matched after {now - self.started:.2f} s")
+            self.open = True
         elif now - self.started > self.timeout:
             logger.warning(
                 f"only {matched} of {self.required} subscriber(s) of {topic} after {self.timeout:g} s; acting anyway"
