@@ -15,6 +15,7 @@ from gn_interfaces.msg import FaultStatus, RobotState
 
 from gn_robot.faults import FaultState, Perturbation
 from gn_robot.layout import StepResult, pack_state
+from gn_ros.cdr import ENCAPSULATION, CdrWriter
 
 
 def time_msg(seconds: float) -> Time:
@@ -58,20 +59,17 @@ def state_to_msg(
     return msg
 
 
-_ENCAPSULATION = b"\x00\x01\x00\x00"  # classic CDR, little endian (what rmw serializes and bags hold)
-
-
 class StateSerializer:
     """``gn_sim/state`` messages as CDR bytes straight from a :class:`StepResult` (``publish(bytes)``).
 
     Building a RobotState of Pose/Twist objects and converting it to C costs more than the physics of
-    a control step (about 130 us for the half-cheetah); this writes the same bytes that
-    ``serialize_message(state_to_msg(...))`` gives (a test compares them) with the names packed once.
+    a control step (about 130 us for the half-cheetah); this writes the CDR of the message that
+    ``state_to_msg`` builds (16 us; a test deserializes and compares them), the names packed once.
     """
 
     def __init__(self, robot: str, body_names: tuple[str, ...], joint_names: tuple[str, ...]) -> None:
         self.num_bodies, self.num_joints = len(body_names), len(joint_names)
-        writer = _Cdr()
+        writer = CdrWriter()
         writer.uint32(0)  # stamp placeholders: sec, nanosec (offsets 0 and 4)
         writer.uint32(0)
         writer.string("world")
@@ -90,16 +88,16 @@ class StateSerializer:
         self._prefix = bytes(writer.data)
         self._poses_at = len(self._prefix)
         # body_twists' count follows the poses (7 doubles each: offset stays 8-aligned), then their doubles
-        twists = _Cdr(start=self._poses_at + 56 * self.num_bodies)
+        twists = CdrWriter(start=self._poses_at + 56 * self.num_bodies)
         twists.uint32(self.num_bodies)
         twists.align(8)
         self._twists_count = bytes(twists.data)
-        names = _Cdr(start=twists.start + len(twists.data) + 48 * self.num_bodies)
+        names = CdrWriter(start=twists.end + 48 * self.num_bodies)
         names.uint32(self.num_joints)
         for name in joint_names:
             names.string(name)
         self._joint_names = bytes(names.data)
-        self._after_names = names.start + len(names.data)
+        self._after_names = names.end
 
     def serialize(self, result: StepResult) -> bytes:
         """CDR bytes of ``state_to_msg(result, ...)``."""
@@ -116,40 +114,12 @@ class StateSerializer:
         twists = np.concatenate((bodies["linear_velocities"], bodies["angular_velocities"]), axis=1)
         body += np.ascontiguousarray(twists, dtype="<f8").tobytes()
         body += self._joint_names
-        tail = _Cdr(start=self._after_names)
+        tail = CdrWriter(start=self._after_names)
         for values in (bodies["joint_positions"], bodies["joint_velocities"], result.applied_action):
             tail.doubles(values)
-        tail.align(8)
-        tail.data += struct.pack("<d??", float(result.reward), bool(result.terminated), bool(result.truncated))
+        tail.pack("d??", float(result.reward), bool(result.terminated), bool(result.truncated), size=8)
         body += tail.data
-        return _ENCAPSULATION + bytes(body)
-
-
-class _Cdr:
-    """Classic little-endian CDR; alignment counts from ``start``, the body offset of the first byte."""
-
-    def __init__(self, start: int = 0) -> None:
-        self.start = start
-        self.data = bytearray()
-
-    def align(self, size: int) -> None:
-        self.data += bytes(-(self.start + len(self.data)) % size)
-
-    def uint32(self, value: int) -> None:
-        self.align(4)
-        self.data += struct.pack("<I", value)
-
-    def string(self, text: str) -> None:
-        encoded = text.encode()
-        self.uint32(len(encoded) + 1)
-        self.data += encoded + b"\x00"
-
-    def doubles(self, values: np.ndarray) -> None:
-        values = np.asarray(values, dtype="<f8").reshape(-1)
-        self.uint32(values.size)
-        if values.size:
-            self.align(8)
-            self.data += values.tobytes()
+        return ENCAPSULATION + bytes(body)
 
 
 def bodies_from_msg(msg: RobotState) -> dict[str, np.ndarray]:

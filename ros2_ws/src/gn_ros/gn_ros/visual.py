@@ -36,6 +36,7 @@ from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 from gn_robot.scene import FaultMark, GeomShape, SceneUpdate
+from gn_ros.cdr import ENCAPSULATION, CdrWriter
 from gn_ros.messages import time_msg
 
 FRAME_ID = "world"
@@ -58,44 +59,14 @@ _LABEL_OFFSET = np.array([0.0, 0.0, 0.25])  # labels float above their mark
 _LABEL_ID_OFFSET = 1000  # fault_labels ids: joint index, or 1000 + body index
 
 
-_ENCAPSULATION = b"\x00\x01\x00\x00"  # CDR, little endian
 _STAMP = struct.Struct("<iI")
 _POSE = struct.Struct("<7d")  # position x, y, z; orientation x, y, z, w
-
-
-class _CdrWriter:
-    """Classic CDR (little endian) of the few types a Marker holds; alignment counts from ``start``, the
-    offset of the first byte within the message body (after the encapsulation header)."""
-
-    def __init__(self, start: int) -> None:
-        self.start = start
-        self.data = bytearray()
-
-    def align(self, size: int) -> None:
-        self.data += bytes(-(self.start + len(self.data)) % size)
-
-    def pack(self, fmt: str, *values: float | int | bool, size: int) -> None:
-        self.align(size)
-        self.data += struct.pack("<" + fmt, *values)
-
-    def string(self, text: str) -> None:
-        encoded = text.encode()
-        self.pack("I", len(encoded) + 1, size=4)
-        self.data += encoded + b"\x00"
-
-    def octets(self, values: bytes | Sequence[int]) -> None:
-        self.pack("I", len(values), size=4)
-        self.data += bytes(values)
-
-    def header(self, header: object) -> None:
-        self.pack("iI", header.stamp.sec, header.stamp.nanosec, size=4)  # type: ignore[attr-defined]
-        self.string(header.frame_id)  # type: ignore[attr-defined]
 
 
 def _encode_marker(marker: Marker, start: int) -> tuple[bytes, int, int]:
     """CDR of ``marker`` starting at body offset ``start`` (a multiple of 4), and the offsets of its pose and of
     its first point in those bytes."""
-    writer = _CdrWriter(start)
+    writer = CdrWriter(start)
     writer.header(marker.header)
     writer.string(marker.ns)
     writer.pack("iii", marker.id, marker.type, marker.action, size=4)
@@ -157,7 +128,7 @@ class _MarkerBytes:
 
 def serialize_markers(markers: Sequence[Marker]) -> bytes:
     """A MarkerArray of ``markers`` as CDR bytes (what ``publish(bytes)`` and a bag hold), stamps as they are."""
-    body = bytearray(_ENCAPSULATION) + struct.pack("<I", len(markers))
+    body = bytearray(ENCAPSULATION) + struct.pack("<I", len(markers))
     for marker in markers:
         _MarkerBytes(marker).append_to(body, marker.header.stamp, None)
     return bytes(body)
@@ -234,7 +205,7 @@ class SceneMarkers:
         ended = self._fault_changes(update.full, marks, stamp)
         caps = self._caps if update.capsule_ends is not None else []
         count = int(update.full) + len(update.geom_ids) + len(caps) + 2 * len(marks) + len(ended)
-        body = bytearray(_ENCAPSULATION) + struct.pack("<I", count)
+        body = bytearray(ENCAPSULATION) + struct.pack("<I", count)
         if update.full:
             self._clear.append_to(body, stamp, None)
         # geometry_msgs order: position, then orientation (x, y, z, w); gn_robot's quaternions are (w, x, y, z).
