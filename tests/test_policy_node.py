@@ -112,7 +112,8 @@ def test_policy_node_answers_like_the_mpc(tmp_path: Path, ros_context) -> None: 
         assert spin_until(probe, lambda: probe.diagnostic_values("gn_policy"), 30.0)
         values = probe.diagnostic_values("gn_policy")
         assert values["policy"] == f"trpo {checkpoint}" and float(values["act_ms_p50"]) > 0
-        assert set(values) == {"policy", "act_ms_p50", "act_ms_p99"}
+        assert set(values) == {"policy", "act_ms_p50", "act_ms_p99", "process_cpu_s"}
+        assert float(values["process_cpu_s"]) > 0  # CPU seconds of the process so far
         log = (tmp_path / "node.log").read_text()
         assert "refused state 0/3: the state has NaN" in log  # (the warnings are throttled: one per 5 s)
     finally:
