@@ -142,3 +142,59 @@ def test_windows_only_join_consecutive_steps_of_one_episode() -> None:
     assert data.windows(2).tolist() == [[0, 1], [1, 2], [2, 3], [5, 6]]
     assert data.windows(3).tolist() == [[0, 1, 2], [1, 2, 3]]
     assert sorted(data.windows(1).ravel().tolist()) == list(range(8))
+
+
+def test_a_gradient_step_budget_costs_the_same_whatever_the_data_size(healthy: TransitionData) -> None:
+    """gradient_steps: exactly that many optimiser steps, validated ten times, on 600 or 3000 rows."""
+    config = dataclasses.replace(preset("mlp").train, batch_size=32, gradient_steps=25, epochs=99, seed=0)
+    for size in (600, len(healthy)):
+        model = build_model("mlp", "mlp", TOPOLOGY, seed=0)
+        progress: list[tuple[int, int]] = []
+        result = Trainer(model, config).fit(
+            healthy.subset(np.arange(size)), progress=lambda p, seen=progress: seen.append((p.epoch, p.epochs))
+        )
+        assert result.gradient_steps == 25 and result.epochs == 9  # rounds of ceil(25 / 10) = 3 steps
+        assert progress == [(epoch, 9) for epoch in range(1, 10)]
+        assert np.isfinite(result.validation_mse)
+    # The epoch schedule is unchanged by the budget's code path: every window once per epoch.
+    epochs = dataclasses.replace(config, gradient_steps=0, epochs=2)
+    result = Trainer(build_model("mlp", "mlp", TOPOLOGY, seed=0), epochs).fit(healthy)
+    assert result.gradient_steps == 2 * int(np.ceil(result.train_transitions / 32))
+
+
+def test_recent_fraction_draws_that_share_of_each_batch_from_the_newest_windows(healthy: TransitionData) -> None:
+    from gn_model.training import _recent_windows
+
+    train_mask, _ = split_by_episode(healthy.episodes, 0.2, 0, healthy.steps)
+    train = healthy.subset(train_mask)
+    windows = torch.as_tensor(train.windows(1))
+    recent = _recent_windows(train_mask, windows, len(healthy), 450)
+    data_rows = np.nonzero(train_mask)[0]
+    newest = set(np.nonzero(data_rows >= len(healthy) - 450)[0].tolist())
+    assert 0 < len(recent) <= 450 and {int(windows[r, 0]) for r in recent} == newest
+    assert len(_recent_windows(train_mask, windows, len(healthy), 0)) == 0
+
+    config = dataclasses.replace(preset("mlp").train, batch_size=40, gradient_steps=30, recent_fraction=0.25)
+    trainer = Trainer(build_model("mlp", "mlp", TOPOLOGY, seed=0), config)
+    batches = [rows for batch_round in trainer._rounds(len(windows), recent) for rows in batch_round]
+    recent_rows = set(recent.tolist())
+    assert len(batches) == 30 and all(len(rows) == 40 for rows in batches)
+    assert all(set(rows[-10:].tolist()) <= recent_rows for rows in batches)  # 25 % of 40 from the newest
+    # The rest is uniform over the whole split: over 30 batches of 30 it reaches beyond the newest rows.
+    assert len({int(r) for rows in batches for r in rows[:-10]} - recent_rows) > 100
+    # Without recent data (the first update) every row is uniform.
+    uniform = trainer._rounds(len(windows), torch.zeros(0, dtype=torch.int64))
+    assert sum(len(b) for r in uniform for b in r) == 30 * 40
+
+
+def test_train_config_refuses_bad_budgets() -> None:
+    from gn_model.config import ModelNodeConfig, TrainConfig
+
+    with pytest.raises(ValueError, match="gradient_steps"):
+        TrainConfig(gradient_steps=-1)
+    with pytest.raises(ValueError, match="recent_fraction"):
+        TrainConfig(recent_fraction=1.0)
+    with pytest.raises(ValueError, match="gradient_steps_per_update"):
+        ModelNodeConfig(gradient_steps_per_update=-5)
+    with pytest.raises(ValueError, match="recent_fraction"):
+        ModelNodeConfig(recent_fraction=-0.1)

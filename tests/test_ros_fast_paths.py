@@ -43,6 +43,18 @@ def test_state_serializer_writes_the_message_of_state_to_msg(robot: str) -> None
         assert deserialize_message(data, RobotState) == reference
 
 
+@pytest.mark.parametrize("frame_id", ["", "w", "world", "a_longer_frame"])
+def test_state_global_step_reads_rclpy_serialized_states(frame_id: str) -> None:
+    from gn_ros.cdr import state_global_step
+
+    for robot, global_step in [("ant", 0), ("half_cheetah", 7), ("x", 2**40 + 3)]:
+        message = RobotState(robot=robot, episode=5, step=11, global_step=global_step, joint_positions=[1.0, 2.0])
+        message.header.frame_id = frame_id
+        assert state_global_step(serialize_message(message)) == global_step
+    with pytest.raises(ValueError, match="too short"):
+        state_global_step(serialize_message(RobotState())[:20])
+
+
 def test_hot_path_executor_delivers_in_order_and_keeps_timers_and_services(ros_context) -> None:  # noqa: ANN001, ARG001
     import rclpy
     from rclpy.node import Node

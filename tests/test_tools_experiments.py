@@ -395,3 +395,26 @@ def test_learning_curve_smoke_end_to_end(tmp_path: Path) -> None:
         assert (out / name).stat().st_size > 0
     table = (out / "table.md").read_text()
     assert "| samples | gn-gn_best | mlp-mlp |" in table and "![learning_curve](learning_curve.png)" in table
+    assert all(
+        r["seed"] == 0 and r["provenance"]["commit"] and r["provenance"]["machine"]["cpus"] for r in results["runs"]
+    )
+
+    # Resuming. A finished experiment is not run again.
+    assert run_experiment(config, out) == results
+    # An interrupted one: the first run's record is kept and skipped; the second, whose directory is there
+    # without a record, is set aside and run again from its start.
+    interrupted = dict(results, status="interrupted", runs=results["runs"][:1])
+    interrupted.pop("results")
+    (out / "results.json").write_text(json.dumps(interrupted))
+    second = Path(results["runs"][1]["run_dir"])
+    resumed = run_experiment(config, out)
+    assert resumed["status"] == "done" and resumed["runs"][0] == results["runs"][0]
+    assert resumed["runs"][1]["name"] == second.name and (out / f"{second.name}.incomplete-1" / "bag").is_dir()
+    assert (second / "bag").is_dir() and resumed["runs"][1]["total_steps"] >= 600
+    assert len(resumed["sessions"]) == 2
+    # Another experiment in the same directory is refused, and changes nothing.
+    other = build_experiment("learning_curve", smoke=True, settings=["train.steps=600", "checkpoints=2"])
+    before = (out / "results.json").read_text()
+    with pytest.raises(ExperimentError, match="holds another experiment .*checkpoints"):
+        run_experiment(other, out)
+    assert (out / "results.json").read_text() == before

@@ -37,6 +37,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.rosbag2 import StoragePlugin, Writer
 
+from gn_ros.cdr import state_global_step
 from gn_tools.bagtypes import build_typestore, ensure_type, qos_from_profile
 from gn_tools.contract import STATE_TOPIC, TOPICS
 from gn_tools.paths import RUNS, timestamped
@@ -69,6 +70,11 @@ class RecorderConfig:
     """Written once the subscriptions exist (for scripts that must wait for the recorder)."""
     state_file: Path | None = None
     """Written at the first message on ``gn_sim/state`` (run_stack starts the controller after it)."""
+    reached_step: int | None = None
+    """With ``reached_file``: the ``global_step`` whose state, once written to the bag, is announced."""
+    reached_file: Path | None = None
+    """Written once a ``gn_sim/state`` of ``global_step >= reached_step`` is in the bag (run_stack stops
+    the simulator only after it: a state still in flight when its writer goes is lost)."""
 
 
 @dataclass
@@ -107,6 +113,7 @@ class BagRecorder(Node):
         self.writer = Writer(config.output, version=9, storage_plugin=StoragePlugin.MCAP)
         self.writer.open()
         self.closed = False
+        self.reached = False
         for full, relative in self.wanted.items():
             info = TOPICS.get(relative)
             if info is not None:
@@ -224,12 +231,25 @@ class BagRecorder(Node):
                     return
             stamp = info.get("received_timestamp") if isinstance(info, dict) else None
             self.writer.write(topic.connection, int(stamp or time.time_ns()), data)
-            if topic.count == 0 and name == self.state_topic and self.config.state_file is not None:
-                Path(self.config.state_file).write_text("state\n")
+            if name == self.state_topic:
+                self._on_state(topic, data)
             topic.count += 1
             self.bytes += len(data)
 
         return on_message
+
+    def _on_state(self, topic: _Topic, data: bytes) -> None:
+        if topic.count == 0 and self.config.state_file is not None:
+            Path(self.config.state_file).write_text("state\n")
+        if self.config.reached_file is None or self.config.reached_step is None or self.reached:
+            return
+        try:
+            global_step = state_global_step(data)
+        except ValueError:
+            return  # recorded as it came; only the announcement needs the step
+        if global_step >= self.config.reached_step:
+            self.reached = True
+            Path(self.config.reached_file).write_text(f"{global_step}\n")
 
     @property
     def message_count(self) -> int:
@@ -295,6 +315,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--progress-period", type=float, default=5.0, help="seconds between progress lines")
     parser.add_argument("--ready-file", type=Path, help=argparse.SUPPRESS)
     parser.add_argument("--state-file", type=Path, help=argparse.SUPPRESS)
+    parser.add_argument("--reached-step", type=int, help=argparse.SUPPRESS)
+    parser.add_argument("--reached-file", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     output = args.output or timestamped(RUNS, "bag_")
     if output.exists():
@@ -312,6 +334,8 @@ def main(argv: list[str] | None = None) -> int:
         progress_period=args.progress_period,
         ready_file=args.ready_file,
         state_file=args.state_file,
+        reached_step=args.reached_step,
+        reached_file=args.reached_file,
     )
     try:
         record(config, namespace=args.namespace, args=rclpy_args("gn_recorder", ros_args))

@@ -55,6 +55,8 @@ from gn_tools.schedule import Schedule, load_schedule
 
 STATE_TIMEOUT_S = 180.0
 """How long run_stack waits for the tools to get the simulator's first state (start-up on a busy machine)."""
+BAG_CATCH_UP_S = 10.0
+"""How long a finished run waits for the recorder to have the last step's state before stopping the nodes."""
 RECORDER = "recorder"
 FAULT_RUNNER = "fault_runner"
 
@@ -153,10 +155,28 @@ def _data_dir_given(model_params: dict[str, Any], overrides: list[Override]) -> 
     return on_command_line or model_params.get("data_dir", default) != default
 
 
+def _wait_for_the_bag(launcher: Launcher, run_dir: Path, last_step: int) -> None:
+    """Keep the simulator up until the recorder has the last step's state: under load the recorder can
+    lag the lockstep loop by a few dozen messages, and what its writer still holds goes with it."""
+    try:
+        if launcher.wait_for_files([reached_file(run_dir)], BAG_CATCH_UP_S, "the bag") is None:
+            reached_file(run_dir).unlink(missing_ok=True)
+    except RuntimeError:
+        launcher.say(
+            f"WARNING: the recorder did not get the state of step {last_step} within {BAG_CATCH_UP_S:g} s; "
+            "the analysis will count the steps it lacks as missing"
+        )
+
+
 def state_file(run_dir: Path, tool: str) -> Path:
     """The file a tool writes when it gets its first ``gn_sim/state`` (the fault runner: and has sent its
     whole schedule)."""
     return run_dir / f".{tool}.state"
+
+
+def reached_file(run_dir: Path) -> Path:
+    """The file the recorder writes once the state of the run's last step is in the bag."""
+    return run_dir / f".{RECORDER}.reached"
 
 
 def tool_specs(
@@ -181,6 +201,9 @@ def tool_specs(
         ]
         if config.record_all:
             args.append("--all")
+        if config.total_steps is not None:
+            reached_file(run_dir).unlink(missing_ok=True)
+            args += ["--reached-step", str(config.total_steps), "--reached-file", str(reached_file(run_dir))]
         specs.append(
             ProcessSpec(
                 RECORDER,
@@ -350,6 +373,8 @@ def run_stack(
             elif outcome is None:
                 with _timed(phases, "control"):
                     outcome = launcher.run()
+                if outcome.reason == "finished" and config.record and config.total_steps is not None:
+                    _wait_for_the_bag(launcher, run_dir, config.total_steps)
         except RuntimeError as error:
             outcome = Outcome("died", None, None, str(error))
         finally:

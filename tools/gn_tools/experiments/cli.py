@@ -50,7 +50,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         metavar="DIR",
         help="take the healthy models of an earlier experiment output (its results.json checkpoints); repeatable",
     )
-    parser.add_argument("--out", type=Path, help="output directory (default runs/experiments/<name>_<time>)")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        help="output directory (default runs/experiments/<name>_<time>); one that holds this experiment's "
+        "results.json is resumed: finished runs are skipped, an interrupted one is run again",
+    )
     parser.add_argument("--dry-run", action="store_true", help="print the runs and their parameters, start nothing")
     return parser.parse_args(argv)
 
@@ -62,11 +67,16 @@ def main(argv: list[str] | None = None) -> int:
     }
     try:
         config = build_experiment(args.name, args.smoke, args.scale, args.steps, args.settings, changes)
-        run_experiment(config, args.out, args.reuse, dry_run=args.dry_run)
+        command = " ".join(["scripts/experiment", *(sys.argv[1:] if argv is None else argv)])
+        run_experiment(config, args.out, args.reuse, dry_run=args.dry_run, command=command)
     except ExperimentError as error:
         print(f"[experiment] ERROR: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("[experiment] interrupted; results.json keeps the finished runs", file=sys.stderr)
+        print(
+            "[experiment] interrupted; results.json keeps the finished runs: the same command with --out "
+            "<its output directory> resumes it",
+            file=sys.stderr,
+        )
         return 130
     return 0

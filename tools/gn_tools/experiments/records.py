@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import re
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -64,6 +64,11 @@ class RunRecord:
     """Every node parameter the experiment set."""
     phase_wall_s: dict[str, float]
     """Wall-clock seconds of each phase of the run (``run.json``): start, control, stop, analysis."""
+    seed: int | None = None
+    """The run's seed (of the simulator, the model and the planner)."""
+    provenance: dict[str, Any] = field(default_factory=dict)
+    """Where the run came from: ``commit`` (the repo's HEAD, ``+dirty`` with uncommitted changes),
+    ``command`` (the experiment's command line), ``machine`` (host, platform, CPUs), ``finished``."""
 
 
 @dataclass(frozen=True)

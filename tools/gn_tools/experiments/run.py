@@ -15,10 +15,11 @@ checked and recorded as ``mpc_weights_before_first_action`` and ``policy_start_s
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any, TextIO
@@ -39,6 +40,7 @@ from gn_tools.experiments.schema import ExperimentError
 from gn_tools.params import Override
 from gn_tools.paths import RUNS, timestamped
 from gn_tools.progress import GridState, grid_context
+from gn_tools.provenance import commit, machine
 from gn_tools.runconfig import RunConfig, load_run_config
 
 OUTPUT_DIR = RUNS / "experiments"
@@ -113,6 +115,45 @@ def execute_run(
     )
 
 
+def _previous_results(out: Path, config: ExperimentConfig, runs: list[PlannedRun]) -> dict[str, Any] | None:
+    """The results.json already in ``out`` if it is this experiment's (None if there is none);
+    ExperimentError if it is another's."""
+    path = out / "results.json"
+    if not path.exists():
+        return None
+    try:
+        previous = json.loads(path.read_text())
+    except (OSError, ValueError) as error:
+        raise ExperimentError(f"{path} cannot be read ({error}): choose a new --out") from error
+    settings = json.loads(json.dumps(json_ready(config_record(config))))
+    if previous.get("settings") != settings or previous.get("planned_runs") != [r.name for r in runs]:
+        changed = sorted(
+            k
+            for k in set(settings) | set(previous.get("settings") or {})
+            if settings.get(k) != (previous.get("settings") or {}).get(k)
+        )
+        what = f"settings differ: {', '.join(changed)}" if changed else "its planned runs differ"
+        raise ExperimentError(
+            f"{out} holds another experiment ({what}): choose a new --out, or rerun that experiment's own "
+            "command to resume it"
+        )
+    planned = {r.name for r in runs}
+    if any(record.get("name") not in planned for record in previous.get("runs", [])):
+        raise ExperimentError(f"{path} has runs this experiment does not plan: choose a new --out")
+    return previous
+
+
+def _set_aside_incomplete(run_dir: Path, say: Callable[[str], None]) -> None:
+    """Move a run directory without a record (an interrupted run) out of the way of its rerun."""
+    if not run_dir.exists():
+        return
+    number = 1
+    while (aside := run_dir.with_name(f"{run_dir.name}.incomplete-{number}")).exists():
+        number += 1
+    run_dir.rename(aside)
+    say(f"{run_dir.name} was interrupted before it finished: moved to {aside.name}, running it again from its start")
+
+
 def run_cell(planned: PlannedRun) -> str:
     """What a run is, in the progress display: its role, method, task and seed."""
     seed = planned.params.get("gn_sim", {}).get("seed")
@@ -147,12 +188,17 @@ def run_experiment(
     reuse: Iterable[Path | str] = (),
     console: TextIO | None = None,
     dry_run: bool = False,
+    command: str | None = None,
 ) -> dict[str, Any]:
     """Plan and run every run of ``config``; write ``results.json``, ``table.md`` and the plots.
 
     Returns the results (what ``results.json`` holds). ``results.json`` is rewritten after each
     run (``status``: ``running``, ``failed``, ``interrupted`` or ``done``), so a stopped experiment
-    keeps what it did. ``dry_run``: only print the plan.
+    keeps what it did. Resuming: an ``out_dir`` whose ``results.json`` holds the same experiment (same
+    settings and planned runs) is continued: its finished runs are kept and skipped, a run that was
+    under way (a run directory without a record) is moved aside to ``<name>.incomplete-N`` and run
+    again from its start, never counted; a finished experiment is returned as it is. ``dry_run``: only
+    print the plan. ``command``: the command line, recorded with every run.
     """
     console = console if console is not None else sys.stderr
     reuse = list(reuse)
@@ -180,12 +226,15 @@ def run_experiment(
     if dry_run:
         return {"experiment": config.kind, "planned_runs": [r.name for r in runs], "status": "dry run"}
     out = out.resolve()
-    if (out / "results.json").exists():
-        raise ExperimentError(f"{out} already holds an experiment (results.json): choose a new --out")
+    previous = _previous_results(out, config, runs)
+    if previous is not None and previous.get("status") == "done":
+        say(f"{out} holds this experiment, done: nothing to run (results.json, table.md)")
+        return previous
     out.mkdir(parents=True, exist_ok=True)
     say(f"output: {out}")
     checkpoints: dict[str, dict[str, str]] = {robot: dict(by_label) for robot, by_label in reused.items()}
     records: list[RunRecord] = []
+    provenance = {"commit": commit(), "command": command or "", "machine": machine()}
     results: dict[str, Any] = {
         "experiment": config.kind,
         "description": config.description,
@@ -199,31 +248,55 @@ def run_experiment(
         "status": "running",
         "runs": [],
         "checkpoints": checkpoints,
+        "provenance": provenance,
+        "sessions": [],
     }
+    wall_before = 0.0
+    if previous is not None:
+        records = [RunRecord(**record) for record in previous["runs"]]
+        for robot, by_label in previous.get("checkpoints", {}).items():
+            checkpoints.setdefault(robot, {}).update(by_label)
+        results["started"] = previous.get("started", results["started"])
+        results["sessions"] = list(previous.get("sessions", []))
+        wall_before = float(previous.get("wall_s", 0.0))
+        say(f"resuming: {len(records)} of {len(runs)} run(s) already done in {out}")
+    results["sessions"].append({"started": time.strftime("%Y-%m-%d %H:%M:%S"), **provenance})
+    finished = {record.name for record in records}
     started = time.monotonic()
-    total_steps = sum(r.steps for r in runs)
+    todo = [r for r in runs if r.name not in finished]  # this session's runs: what the time left is about
+    total_steps = max(1, sum(r.steps for r in todo))
 
     def write() -> None:
-        results["wall_s"] = round(time.monotonic() - started, 2)
+        results["wall_s"] = round(wall_before + time.monotonic() - started, 2)
         results["runs"] = [asdict(r) for r in records]
         (out / "results.json").write_text(json.dumps(json_ready(results), indent=2) + "\n")
 
     write()
     try:
         for index, planned in enumerate(runs, 1):
+            if planned.name in finished:
+                say(f"run {index}/{len(runs)}: {planned.name} already done (kept from {out / 'results.json'})")
+                continue
+            _set_aside_incomplete(out / planned.name, say)
             if planned.init_from_robot is not None and planned.model.label not in checkpoints.get(
                 planned.init_from_robot, {}
             ):
                 raise ExperimentError(f"run {planned.name}: no healthy {planned.robot} {planned.model.label} model")
             elapsed = time.monotonic() - started
             # rough: half the time goes with the number of runs (start-up, analysis), half with their steps
-            done = 0.5 * (index - 1) / len(runs) + 0.5 * sum(r.steps for r in runs[: index - 1]) / total_steps
+            position = todo.index(planned)
+            done = 0.5 * position / len(todo) + 0.5 * sum(r.steps for r in todo[:position]) / total_steps
             eta = f", about {elapsed * (1 - done) / done / 60:.1f} min left" if done > 0 else ""
             say(f"run {index}/{len(runs)}: {planned.name} [{run_cell(planned)}] ({elapsed / 60:.1f} min so far{eta})")
             # the run's progress display shows the grid too; the time left counts this run's steps as they go
-            share = 0.5 / len(runs) + 0.5 * planned.steps / total_steps
+            share = 0.5 / len(todo) + 0.5 * planned.steps / total_steps
             with grid_context(GridState(index, len(runs), run_cell(planned), started, done, share)):
                 record = execute_run(planned, config, out, checkpoints, console)
+            record = dataclasses.replace(
+                record,
+                seed=planned.params.get("gn_sim", {}).get("seed"),
+                provenance={**provenance, "finished": time.strftime("%Y-%m-%d %H:%M:%S")},
+            )
             records.append(record)
             if planned.produces_checkpoint and record.checkpoint is None:
                 if planned.role == "learn":

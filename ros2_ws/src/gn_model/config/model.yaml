@@ -7,7 +7,9 @@ gn_model:
     device: cpu               # torch device: cpu, cuda, cuda:0 ...
     data_dir: $ROS_HOME/gn_model   # transition buffer + checkpoint; survives restarts ($ROS_HOME: ~/.ros)
     train_every: 2000         # new transitions between retrainings
-    epochs_per_update: 30     # epochs of every (re)training
+    epochs_per_update: 30     # epochs of every (re)training (when gradient_steps_per_update is 0)
+    gradient_steps_per_update: 0   # > 0: a fixed budget of mini-batch steps per retraining (warm start)
+    recent_fraction: 0.0      # with the budget: share of each batch from the newest transitions
     batch_size: 0             # 0: the preset's (gn_best 64)
     learning_rate: 0.0        # 0: the preset's (gn_best 2e-3, cosine)
     init_weights: ""          # checkpoint to fine-tune from ("": data_dir's checkpoint, else from scratch)

@@ -117,7 +117,14 @@ class TrainConfig:
     """How a :class:`gn_model.training.Trainer` fits a model."""
 
     epochs: int = 30
-    """Passes over the training windows."""
+    """Passes over the training windows (unless ``gradient_steps`` is set)."""
+    gradient_steps: int = 0
+    """> 0: exactly this many mini-batch steps per fit, whatever the data size (``epochs`` is ignored),
+    batches drawn with replacement, validation after every tenth of them; 0: ``epochs`` passes. A fixed
+    budget keeps the cost of retraining on an aggregated buffer from growing with the buffer."""
+    recent_fraction: float = 0.0
+    """With ``gradient_steps``: the share of every batch drawn from the windows that start in the
+    newest transitions (``fit(recent=...)``), the rest from the whole training split; 0: uniform."""
     batch_size: int = 256
     """Windows (of ``rollout_steps`` transitions) per gradient step."""
     learning_rate: float = 1e-3
@@ -150,8 +157,10 @@ class TrainConfig:
     """Return the weights of the epoch with the lowest validation loss instead of the last."""
 
     def __post_init__(self) -> None:
-        if self.epochs < 0 or self.batch_size < 1 or self.rollout_steps < 1:
-            raise ValueError("epochs must be >= 0, batch_size and rollout_steps >= 1")
+        if self.epochs < 0 or self.batch_size < 1 or self.rollout_steps < 1 or self.gradient_steps < 0:
+            raise ValueError("epochs and gradient_steps must be >= 0, batch_size and rollout_steps >= 1")
+        if not 0.0 <= self.recent_fraction < 1.0:
+            raise ValueError("recent_fraction must be in [0, 1)")
         if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
             raise ValueError("learning_rate must be > 0")
         if self.optimizer not in OPTIMIZERS:
@@ -181,7 +190,14 @@ class ModelNodeConfig:
     train_every: int = 2000
     """New transitions between two retrainings."""
     epochs_per_update: int = 30
-    """Epochs of every (re)training (gn_best's value)."""
+    """Epochs of every (re)training (gn_best's value); unused when ``gradient_steps_per_update`` > 0."""
+    gradient_steps_per_update: int = 0
+    """> 0: every retraining is this many mini-batch steps (warm start from the current weights, batches
+    drawn from the whole buffer), so its cost stays the same as the buffer grows; 0: ``epochs_per_update``
+    passes over the buffer (the paper's schedule; its cost grows with the buffer)."""
+    recent_fraction: float = 0.0
+    """With ``gradient_steps_per_update``: share of every batch drawn from the transitions that arrived
+    since the previous retraining (0: uniform over the buffer)."""
     batch_size: int = 0
     """Training batch size; 0: the preset's (gn_best 64), which its other settings were tuned with."""
     learning_rate: float = 0.0
@@ -210,6 +226,8 @@ class ModelNodeConfig:
             raise ValueError("torch_threads must be >= 1 and flush_period > 0")
         if self.train_every < 1 or self.epochs_per_update < 1 or self.batch_size < 0:
             raise ValueError("train_every and epochs_per_update must be >= 1, batch_size >= 0")
+        if self.gradient_steps_per_update < 0 or not 0.0 <= self.recent_fraction < 1.0:
+            raise ValueError("gradient_steps_per_update must be >= 0 and recent_fraction in [0, 1)")
         if not (math.isfinite(self.learning_rate) and self.learning_rate >= 0):
             raise ValueError("learning_rate must be >= 0 (0: the preset's)")
         if not self.data_dir:
@@ -221,6 +239,8 @@ NODE_CONFIG = ModelNodeConfig
 PARAMETER_RANGES: dict[str, tuple[float, float]] = {
     "train_every": (1, 10**9),
     "epochs_per_update": (1, 10**6),
+    "gradient_steps_per_update": (0, 10**9),
+    "recent_fraction": (0.0, 0.99),
     "batch_size": (0, 10**6),
     "learning_rate": (0.0, 10.0),
     "seed": (0, 2**31 - 1),

@@ -55,6 +55,8 @@ class ModelNode(Node):
         self.train_config = dataclasses.replace(
             self.preset.train,
             epochs=config.epochs_per_update,
+            gradient_steps=config.gradient_steps_per_update,
+            recent_fraction=config.recent_fraction,
             batch_size=config.batch_size or self.preset.train.batch_size,
             learning_rate=config.learning_rate or self.preset.train.learning_rate,
             seed=config.seed,
@@ -91,9 +93,14 @@ class ModelNode(Node):
         self.create_timer(1.0, self.on_diagnostics_timer)
         if self.model is not None and self.version > 0:
             self.publish_weights()
+        budget = (
+            f"{config.gradient_steps_per_update} gradient steps"
+            if config.gradient_steps_per_update
+            else f"{config.epochs_per_update} epochs"
+        )
         self.get_logger().info(
             f"{config.architecture} preset {self.preset.model.preset}, retrain every {config.train_every} "
-            f"transitions for {config.epochs_per_update} epochs on {self.device}"
+            f"transitions for {budget} on {self.device}"
         )
 
     # --- models --------------------------------------------------------------------------
@@ -215,7 +222,7 @@ class ModelNode(Node):
             return
         if self.model is None or self.new_transitions < self.config.train_every or len(self.buffer) < 2:
             return
-        self.new_transitions = 0
+        recent, self.new_transitions = self.new_transitions, 0
         data = self.buffer.snapshot()
         self.training_size = len(data)
         self.training_started = time.monotonic()
@@ -223,7 +230,12 @@ class ModelNode(Node):
         # A fine-tuned checkpoint keeps the input scaling its weights were trained with.
         refit = self.config.refit_normaliser and not self.config.init_weights
         self.training = BackgroundTraining(
-            self.model, self.train_config, data, progress=self._on_progress, fit_normaliser=True if refit else None
+            self.model,
+            self.train_config,
+            data,
+            progress=self._on_progress,
+            fit_normaliser=True if refit else None,
+            recent=min(recent, len(data)),
         )
 
     def _on_progress(self, progress: TrainProgress) -> None:
@@ -257,7 +269,7 @@ class ModelNode(Node):
         self.training_s_total += spent
         self.get_logger().info(
             f"weights v{self.version}: train {self.train_loss:.4g} validation {self.validation_loss:.4g} "
-            f"({spent:.1f} s, {result.epochs} epochs)"
+            f"({spent:.1f} s, {result.gradient_steps} gradient steps)"
         )
 
     def publish_weights(self) -> None:

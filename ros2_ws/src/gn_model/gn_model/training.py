@@ -142,9 +142,9 @@ class TrainProgress:
     """Reported to the progress callback after every epoch."""
 
     epoch: int
-    """Epochs done (1-based)."""
+    """Epochs done (1-based); with ``gradient_steps``, tenths of the budget done."""
     epochs: int
-    """Epochs planned."""
+    """Epochs planned (with ``gradient_steps``: the number of validation rounds, 10 or fewer)."""
     train_loss: float
     """Mean training objective of this epoch."""
     validation_loss: float
@@ -165,7 +165,7 @@ class TrainResult:
     """One-step MSE on the validation split in units of the delta std (varying dimensions): 1.0
     is the error of always predicting the mean delta; comparable across architectures."""
     epochs: int
-    """Epochs completed."""
+    """Epochs (with ``gradient_steps``: validation rounds) completed."""
     train_transitions: int
     """Transitions in the training split."""
     validation_transitions: int
@@ -177,6 +177,8 @@ class TrainResult:
     of gradient steps (validation excluded)."""
     stopped: bool = False
     """True when the stop event ended the fit early."""
+    gradient_steps: int = 0
+    """Optimiser steps taken."""
     history: list[dict[str, float]] = field(default_factory=list)
     """Per epoch: epoch, train_loss, validation_loss, seconds."""
 
@@ -197,8 +199,13 @@ class Trainer:
         progress: Callable[[TrainProgress], None] | None = None,
         stop: threading.Event | None = None,
         fit_normaliser: bool | None = None,
+        recent: int = 0,
     ) -> TrainResult:
-        """Train on ``data``; ``fit_normaliser`` None: fit it only if the model has none yet."""
+        """Train on ``data``; ``fit_normaliser`` None: fit it only if the model has none yet.
+
+        ``recent``: how many of the last rows of ``data`` are new since the previous fit (the share
+        ``recent_fraction`` of every batch comes from them; 0: none are).
+        """
         started = time.perf_counter()
         config, model = self.config, self.model
         if len(data) < 2:
@@ -217,21 +224,20 @@ class Trainer:
             raise ValueError(f"no run of {config.rollout_steps} consecutive transitions in the training split")
 
         optimizer = self._optimizer()
-        steps_per_epoch = math.ceil(len(train_windows) / config.batch_size)
-        schedule = _schedule(config, steps_per_epoch * config.epochs)
+        rounds = self._rounds(len(train_windows), _recent_windows(train_mask, train_windows, len(data), recent))
+        schedule = _schedule(config, sum(len(batches) for batches in rounds))
         scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, schedule)
-        shuffle = torch.Generator().manual_seed(config.seed)
         noise = torch.Generator(device=self.device).manual_seed(config.seed + 1)
         history: list[dict[str, float]] = []
         best_loss, best_state = math.inf, None
         train_loss, validation_loss, step_seconds, stopped, processed = math.nan, math.nan, 0.0, False, 0
-        for epoch in range(config.epochs):
+        steps_taken = 0
+        for epoch, batches in enumerate(rounds):
             model.train()
             epoch_start = time.perf_counter()
-            order = torch.randperm(len(train_windows), generator=shuffle).to(self.device)
             total, count = 0.0, 0
-            for first in range(0, len(order), config.batch_size):
-                windows = train_windows[order[first : first + config.batch_size]]
+            for rows in batches:
+                windows = train_windows[rows.to(self.device)]
                 batch = TransitionBatch(*(tensor[windows] for tensor in train_tensors))
                 loss = model.loss(batch, config.loss, config.input_noise, noise)
                 optimizer.zero_grad(set_to_none=True)
@@ -240,6 +246,7 @@ class Trainer:
                     torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip_norm)
                 optimizer.step()
                 scheduler.step()
+                steps_taken += 1
                 total += float(loss.detach()) * len(windows)
                 count += len(windows)
                 time.sleep(0)  # hand the GIL to other threads (a node's executor) after every step
@@ -262,7 +269,7 @@ class Trainer:
                 best_state = copy.deepcopy(model.state_dict())
             if progress is not None:
                 elapsed = time.perf_counter() - started
-                progress(TrainProgress(epoch + 1, config.epochs, train_loss, validation_loss, elapsed))
+                progress(TrainProgress(epoch + 1, len(rounds), train_loss, validation_loss, elapsed))
             if not math.isfinite(train_loss):
                 break
             if stop is not None and stop.is_set():
@@ -285,7 +292,29 @@ class Trainer:
             transitions_per_second=processed / step_seconds if step_seconds > 0 else math.nan,
             stopped=stopped,
             history=history,
+            gradient_steps=steps_taken,
         )
+
+    def _rounds(self, count: int, recent: torch.Tensor) -> list[list[torch.Tensor]]:
+        """The mini-batches (rows of the training windows), grouped by validation: one group per epoch,
+        or with ``gradient_steps`` ten groups of batches drawn with replacement."""
+        config = self.config
+        shuffle = torch.Generator().manual_seed(config.seed)
+        if config.gradient_steps == 0:
+            rounds = []
+            for _ in range(config.epochs):
+                order = torch.randperm(count, generator=shuffle)
+                rounds.append(list(torch.split(order, config.batch_size)))
+            return rounds
+        from_recent = round(config.batch_size * config.recent_fraction) if len(recent) else 0
+        batches = []
+        for _ in range(config.gradient_steps):
+            rows = torch.randint(count, (config.batch_size - from_recent,), generator=shuffle)
+            if from_recent:
+                rows = torch.cat([rows, recent[torch.randint(len(recent), (from_recent,), generator=shuffle)]])
+            batches.append(rows)
+        size = math.ceil(len(batches) / 10)
+        return [batches[first : first + size] for first in range(0, len(batches), size)]
 
     def _tensors(self, data: TransitionData) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(states, actions, deltas) float32 on the device; deltas from float64."""
@@ -331,6 +360,15 @@ class Trainer:
         return total / len(states)
 
 
+def _recent_windows(train_mask: np.ndarray, train_windows: torch.Tensor, total: int, recent: int) -> torch.Tensor:
+    """Rows of ``train_windows`` whose first transition is among the last ``recent`` of the data."""
+    if recent <= 0:
+        return torch.zeros(0, dtype=torch.int64)
+    data_rows = torch.as_tensor(np.nonzero(train_mask)[0])  # training-split index -> data row
+    first = data_rows[train_windows[:, 0].cpu()]
+    return torch.nonzero(first >= total - recent).reshape(-1)
+
+
 def _schedule(config: TrainConfig, total_steps: int) -> Callable[[int], float]:
     if config.lr_schedule == "constant" or total_steps <= 1:
         return lambda step: 1.0
@@ -353,6 +391,7 @@ class BackgroundTraining:
         data: TransitionData,
         progress: Callable[[TrainProgress], None] | None = None,
         fit_normaliser: bool | None = None,
+        recent: int = 0,
     ) -> None:
         self.model = copy.deepcopy(model)
         """The copy being trained (read it once :meth:`done`)."""
@@ -362,14 +401,16 @@ class BackgroundTraining:
         """Set when training raised."""
         self._stop = threading.Event()
         self._trainer = Trainer(self.model, config)
-        self._args = (data, progress, fit_normaliser)
+        self._args = (data, progress, fit_normaliser, recent)
         self._thread = threading.Thread(target=self._run, name="gn_model-training", daemon=True)
         self._thread.start()
 
     def _run(self) -> None:
-        data, progress, fit_normaliser = self._args
+        data, progress, fit_normaliser, recent = self._args
         try:
-            self.result = self._trainer.fit(data, progress=progress, stop=self._stop, fit_normaliser=fit_normaliser)
+            self.result = self._trainer.fit(
+                data, progress=progress, stop=self._stop, fit_normaliser=fit_normaliser, recent=recent
+            )
         except BaseException as error:  # reported to the owner through .error
             self.error = error
 

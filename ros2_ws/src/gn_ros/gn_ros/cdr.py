@@ -62,3 +62,24 @@ class CdrWriter:
         """A ``std_msgs/Header``: stamp (sec, nanosec), frame_id."""
         self.pack("iI", header.stamp.sec, header.stamp.nanosec, size=4)  # type: ignore[attr-defined]
         self.string(header.frame_id)  # type: ignore[attr-defined]
+
+
+def state_global_step(data: bytes) -> int:
+    """``global_step`` of a serialized ``gn_interfaces/msg/RobotState`` (encapsulation header included).
+
+    Reads only the fields before it (header, robot, episode, step), so a recorder can follow the step
+    count of the bytes it writes without deserializing whole messages. ValueError on bytes too short.
+    """
+    body = memoryview(data)[len(ENCAPSULATION) :]
+    offset = 8  # stamp: sec, nanosec
+    for _ in range(2):  # header.frame_id, robot: uint32 length (with the NUL), then the bytes
+        offset += -offset % 4
+        if offset + 4 > len(body):
+            raise ValueError("not a RobotState: too short")
+        (length,) = struct.unpack_from("<I", body, offset)
+        offset += 4 + length
+    offset += -offset % 4 + 4  # episode: uint32
+    offset += -offset % 8 + 8  # step: uint64
+    if offset + 8 > len(body):
+        raise ValueError("not a RobotState: too short")
+    return struct.unpack_from("<Q", body, offset)[0]
