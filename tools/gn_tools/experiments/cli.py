@@ -13,8 +13,11 @@ import sys
 from pathlib import Path
 
 from gn_tools.experiments.config import build_experiment
-from gn_tools.experiments.run import run_experiment
+from gn_tools.experiments.dispatch import ENGINES
+from gn_tools.experiments.run import OUTPUT_DIR, run_experiment
 from gn_tools.experiments.schema import KINDS, ExperimentError
+from gn_tools.experiments.seeds import run_seeds, seed_config
+from gn_tools.paths import timestamped
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -42,6 +45,24 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--models", help="comma-separated ARCH[:PRESET], e.g. gn:paper,mlp:mlp_paper,gn")
     parser.add_argument("--tasks", help="comma-separated tasks of config/experiments/tasks.yaml")
     parser.add_argument("--seed", type=int, help="seed of the simulator, the model and the planner")
+    parser.add_argument(
+        "--seeds",
+        help="comma-separated seeds: the whole experiment once per seed (OUT/seed_<s>/), reported as mean and 95 %% "
+        "confidence interval across them",
+    )
+    parser.add_argument(
+        "--engine",
+        choices=ENGINES,
+        default="local",
+        help="with --seeds: run the seeds one after the other here (local) or as tasks of a Ray cluster (ray)",
+    )
+    parser.add_argument(
+        "--ray-address",
+        help="the Ray cluster to use (e.g. auto, or HEAD:6379); default: start a local instance on this machine",
+    )
+    parser.add_argument(
+        "--cpus-per-run", type=float, default=2.0, help="CPUs Ray reserves for each seed's runs (default 2)"
+    )
     parser.add_argument("--device", help="torch device of the model node and the MPC (cpu, cuda)")
     parser.add_argument(
         "--reuse",
@@ -66,9 +87,31 @@ def main(argv: list[str] | None = None) -> int:
         key: getattr(args, key) for key in ("models", "tasks", "seed", "device") if getattr(args, key) is not None
     }
     try:
+        if args.seeds is not None:
+            try:
+                changes["seeds"] = [int(seed) for seed in args.seeds.split(",") if seed.strip()]
+            except ValueError:
+                raise ExperimentError(f"--seeds takes comma-separated integers, got {args.seeds!r}") from None
         config = build_experiment(args.name, args.smoke, args.scale, args.steps, args.settings, changes)
         command = " ".join(["scripts/experiment", *(sys.argv[1:] if argv is None else argv)])
-        run_experiment(config, args.out, args.reuse, dry_run=args.dry_run, command=command)
+        if config.seeds and args.dry_run:
+            print(f"[experiment] seeds {list(config.seeds)}, each as planned here for seed {config.seeds[0]}:")
+            run_experiment(seed_config(config, config.seeds[0]), None, args.reuse, dry_run=True)
+        elif config.seeds:
+            out = args.out or timestamped(OUTPUT_DIR, f"{config.kind}_seeds_")
+            run_seeds(
+                config,
+                out,
+                args.reuse,
+                command=command,
+                engine=args.engine,
+                address=args.ray_address,
+                cpus_per_run=args.cpus_per_run,
+            )
+        else:
+            if args.engine != "local":
+                raise ExperimentError("--engine ray dispatches seeds: give --seeds (or seeds: in the YAML)")
+            run_experiment(config, args.out, args.reuse, dry_run=args.dry_run, command=command)
     except ExperimentError as error:
         print(f"[experiment] ERROR: {error}", file=sys.stderr)
         return 2

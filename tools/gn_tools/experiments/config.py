@@ -69,6 +69,8 @@ class ExperimentConfig:
     """The MPC's planner."""
     seed: int = 0
     """``seed`` of the simulator, the model and the planner."""
+    seeds: tuple[int, ...] = ()
+    """Several seeds: the experiment runs once per seed and reports across them (() : ``seed`` alone)."""
     robot: str = "half_cheetah"
     """learning_curve: the robot."""
     tasks: tuple[Task, ...] = ()
@@ -174,6 +176,7 @@ def parse_experiment(
         episode_steps=validated.episode_steps,
         planner=validated.planner,
         seed=validated.seed,
+        seeds=tuple(validated.seeds),
         device=validated.device,
         run_config=run_config,
         description=validated.description,

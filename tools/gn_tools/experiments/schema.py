@@ -263,6 +263,8 @@ class ExperimentFile:
     """The online run on the healthy robot (learning_curve: the whole experiment)."""
     description: StrictStr = ""
     seed: NonNegativeInt = 0
+    seeds: tuple[NonNegativeInt, ...] = ()
+    """Run the whole experiment once per seed (``seed_<s>/``) and report mean and 95 % interval; () : ``seed``."""
     episode_steps: PositiveInt = 1000
     planner: Annotated[PlannerSettings, Section] = Field(default_factory=PlannerSettings)
     device: Annotated[StrictStr, Field(min_length=1)] = "cpu"
@@ -279,6 +281,8 @@ class ExperimentFile:
     def problems(self) -> list[str]:
         """Rules across keys (the types and ranges are checked already)."""
         problems = budget_problems("train", self.train, self.episode_steps)
+        if len(set(self.seeds)) != len(self.seeds):
+            problems.append(f"seeds must differ from each other, got {list(self.seeds)}")
         if self.train.random_steps >= self.train.steps:
             problems.append(
                 f"train.random_steps ({self.train.random_steps}) must be below train.steps ({self.train.steps})"

@@ -1,0 +1,328 @@
+"""An experiment over several seeds: one complete single-seed experiment per seed, then the numbers across them.
+
+:func:`run_seeds` runs the experiment once per seed in ``<out>/seed_<s>/`` (each resumable on its own,
+see :func:`gn_tools.experiments.run.run_experiment`), one after the other here or as tasks of a Ray
+cluster (:mod:`gn_tools.experiments.dispatch`), and writes ``<out>/results.json`` (``status``,
+``seeds``, ``per_seed`` directories, ``aggregate``), ``<out>/table.md`` and the plots with seed bands.
+
+Statistics (:func:`mean_interval`): every seed gives one number per cell (its mean over the cell's
+complete episodes, as the single-seed report defines it); the cell reports the mean over seeds and a
+95 % confidence interval of that mean, Student's t with n - 1 degrees of freedom (t * sd / sqrt(n)),
+and n (seeds with a value). One seed has no interval.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any, TextIO
+
+from gn_tools.experiments.config import ExperimentConfig
+from gn_tools.experiments.report import _pyplot, config_record, format_number, json_ready
+from gn_tools.experiments.schema import ExperimentError
+from gn_tools.provenance import commit, machine
+
+T_975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131)
+"""Two-sided 95 % quantiles of Student's t for 1 .. 15 degrees of freedom (beyond: 2.0 down to 1.96)."""
+
+
+def t_quantile(degrees: int) -> float:
+    """The 0.975 quantile of Student's t with ``degrees`` (>= 1) degrees of freedom."""
+    if degrees < 1:
+        raise ValueError("need at least 1 degree of freedom")
+    if degrees <= len(T_975):
+        return T_975[degrees - 1]
+    return 1.96 + 2.4 / degrees  # within 0.005 of the exact value from 16 on
+
+
+def mean_interval(values: Iterable[float | None]) -> dict[str, Any]:
+    """Mean over seeds, half-width of its 95 % interval (None below 2 values), n and the values."""
+    present = [float(v) for v in values if v is not None and math.isfinite(v)]
+    if not present:
+        return {"mean": None, "ci95": None, "n": 0, "values": []}
+    mean = sum(present) / len(present)
+    if len(present) < 2:
+        return {"mean": mean, "ci95": None, "n": 1, "values": present}
+    sd = math.sqrt(sum((v - mean) ** 2 for v in present) / (len(present) - 1))
+    return {
+        "mean": mean,
+        "ci95": t_quantile(len(present) - 1) * sd / math.sqrt(len(present)),
+        "n": len(present),
+        "values": present,
+    }
+
+
+def seed_config(config: ExperimentConfig, seed: int) -> ExperimentConfig:
+    """The single-seed experiment of one seed."""
+    return dataclasses.replace(config, seed=seed, seeds=())
+
+
+def seed_dir(out: Path, seed: int) -> Path:
+    return out / f"seed_{seed}"
+
+
+# --- aggregation ---------------------------------------------------------------------------
+def _curve_rows(per_seed: Mapping[int, Mapping[str, Any]], pick: Callable[[Mapping[str, Any]], Any]) -> list[dict]:
+    """Per checkpoint: the seeds' binned mean returns -> mean and interval."""
+    curves = {seed: pick(results) for seed, results in per_seed.items()}
+    curves = {seed: curve for seed, curve in curves.items() if curve is not None}
+    if not curves:
+        return []
+    first = next(iter(curves.values()))
+    rows = []
+    for index, row in enumerate(first["rows"]):
+        values = {seed: curve["rows"][index]["mean_return"] for seed, curve in curves.items()}
+        rows.append({"samples": row["samples"], **mean_interval(values.values()), "by_seed": values})
+    return rows
+
+
+def aggregate(config: ExperimentConfig, per_seed: Mapping[int, Mapping[str, Any]]) -> dict[str, Any]:
+    """The numbers across seeds from each seed's ``results.json`` ``results`` (see the module docstring)."""
+    labels = [m.label for m in config.models]
+    if config.kind == "learning_curve":
+        return {
+            "curves": {
+                label: {"rows": _curve_rows(per_seed, lambda r, label=label: r["curves"].get(label))}
+                for label in labels
+            }
+        }
+    if config.kind == "zero_shot":
+        return {
+            "transfer": {
+                task.name: {
+                    label: mean_interval(r["transfer"][task.name][label]["mean_return"] for r in per_seed.values())
+                    for label in labels
+                }
+                for task in config.tasks
+            }
+        }
+    curves: dict[str, Any] = {}
+    for task in config.tasks:
+        curves[task.name] = {}
+        for label in labels:
+            entry = {}
+            for key in ("fine_tuned", "scratch"):
+                rows = _curve_rows(per_seed, lambda r, k=key, label=label, t=task.name: r["curves"][t][label].get(k))
+                if rows:
+                    entry[key] = {"rows": rows}
+            curves[task.name][label] = entry
+    return {"curves": curves}
+
+
+# --- report --------------------------------------------------------------------------------
+def _cell(stats: Mapping[str, Any]) -> str:
+    if stats["mean"] is None:
+        return "-"
+    interval = f" ± {format_number(stats['ci95'])}" if stats["ci95"] is not None else ""
+    return f"{format_number(stats['mean'])}{interval} ({stats['n']})"
+
+
+def table_markdown(config: ExperimentConfig, aggregated: Mapping[str, Any], header: Sequence[str]) -> str:
+    lines = [
+        *header,
+        "",
+        "Each cell: mean over seeds ± half-width of the 95 % confidence interval (seeds with a value).",
+        "",
+    ]
+    labels = [m.label for m in config.models]
+    if config.kind == "learning_curve":
+        curves = aggregated["curves"]
+        lines += [
+            f"Episode return at sample checkpoints, {config.robot}:",
+            "",
+            "| samples | " + " | ".join(labels) + " |",
+            "|---:|" + "---:|" * len(labels),
+        ]
+        for index, row in enumerate(curves[labels[0]]["rows"]):
+            lines.append(
+                f"| {row['samples']} | " + " | ".join(_cell(curves[lb]["rows"][index]) for lb in labels) + " |"
+            )
+    elif config.kind == "zero_shot":
+        lines += [
+            "Zero-shot return of the frozen healthy model:",
+            "",
+            "| task | robot | " + " | ".join(labels) + " |",
+            "|---|---|" + "---:|" * len(labels),
+        ]
+        for task in config.tasks:
+            cells = [_cell(aggregated["transfer"][task.name][label]) for label in labels]
+            lines.append(f"| {task.name} | {task.robot} | " + " | ".join(cells) + " |")
+    else:
+        for task in config.tasks:
+            columns = [(lb, key) for lb, entry in aggregated["curves"][task.name].items() for key in entry]
+            lines += [
+                f"{task.name} ({task.robot}): episode return at sample checkpoints on the task:",
+                "",
+                "| samples | " + " | ".join(f"{lb} {key.replace('_', '-')}" for lb, key in columns) + " |",
+                "|---:|" + "---:|" * len(columns),
+            ]
+            if columns:
+                first = aggregated["curves"][task.name][columns[0][0]][columns[0][1]]["rows"]
+                for index, row in enumerate(first):
+                    cells = [_cell(aggregated["curves"][task.name][lb][key]["rows"][index]) for lb, key in columns]
+                    lines.append(f"| {row['samples']} | " + " | ".join(cells) + " |")
+            lines.append("")
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def _band(axes: Any, rows: Sequence[Mapping[str, Any]], label: str, style: str = "-") -> None:
+    """Mean line, 95 % band, and every seed's own curve (thin)."""
+    points = [(r["samples"], r["mean"], r["ci95"] or 0.0) for r in rows if r["mean"] is not None]
+    if not points:
+        return
+    xs, means, widths = zip(*points)
+    (line,) = axes.plot(xs, means, style, marker="o", markersize=3, label=f"{label} (mean, 95 % CI)")
+    axes.fill_between(
+        xs,
+        [m - w for m, w in zip(means, widths)],
+        [m + w for m, w in zip(means, widths)],
+        color=line.get_color(),
+        alpha=0.2,
+        linewidth=0,
+    )
+    seeds = sorted({seed for r in rows for seed in r["by_seed"]})
+    for seed in seeds:
+        own = [(r["samples"], r["by_seed"][seed]) for r in rows if r["by_seed"].get(seed) is not None]
+        if own:
+            axes.plot(*zip(*own), style, color=line.get_color(), alpha=0.35, linewidth=0.8)
+
+
+def write_plots(config: ExperimentConfig, aggregated: Mapping[str, Any], out: Path) -> list[str]:
+    plt = _pyplot()
+    name = f"{config.kind}.png"
+    seeds = ", ".join(map(str, config.seeds))
+    if config.kind == "learning_curve":
+        figure, axes = plt.subplots(figsize=(8, 4.5))
+        for label, curve in aggregated["curves"].items():
+            _band(axes, curve["rows"], label)
+        axes.set(
+            xlabel="samples (control steps)",
+            ylabel="episode return",
+            title=f"Learning curve, {config.robot}, seeds {seeds} (thin: each seed)",
+        )
+    elif config.kind == "zero_shot":
+        figure, axes = plt.subplots(figsize=(max(6, 1.8 * len(config.tasks) + 2), 4.5))
+        labels = [m.label for m in config.models]
+        width = 0.8 / len(labels)
+        for index, label in enumerate(labels):
+            stats = [aggregated["transfer"][t.name][label] for t in config.tasks]
+            xs = [k + (index - (len(labels) - 1) / 2) * width for k in range(len(config.tasks))]
+            means = [s["mean"] if s["mean"] is not None else math.nan for s in stats]
+            bars = axes.bar(xs, means, width, yerr=[s["ci95"] or 0.0 for s in stats], capsize=3, label=label)
+            for x, s in zip(xs, stats):
+                axes.plot([x] * len(s["values"]), s["values"], ".", color="k", markersize=4)
+            del bars
+        axes.set_xticks(range(len(config.tasks)), [t.name.replace("_", "\n") for t in config.tasks], fontsize=8)
+        axes.axhline(0.0, color="0.3", linewidth=0.8)
+        axes.set(ylabel="episode return (mean, 95 % CI; dots: seeds)", title=f"Zero-shot transfer, seeds {seeds}")
+    else:
+        count = len(config.tasks)
+        figure, panels = plt.subplots(1, count, figsize=(7 * count, 4.5), squeeze=False)
+        for axes, task in zip(panels[0], config.tasks):
+            for label, entry in aggregated["curves"][task.name].items():
+                for key, style in (("fine_tuned", "-"), ("scratch", "--")):
+                    if key in entry:
+                        _band(axes, entry[key]["rows"], f"{label} {key}", style)
+            axes.set(xlabel="samples on the task", ylabel="episode return", title=f"{task.name}, seeds {seeds}")
+    for axes in figure.axes:
+        axes.grid(alpha=0.3)
+        if axes.get_legend_handles_labels()[0]:
+            axes.legend(fontsize=8)
+    figure.tight_layout()
+    figure.savefig(out / name, dpi=110)
+    plt.close(figure)
+    return [name]
+
+
+# --- running -------------------------------------------------------------------------------
+def run_seeds(
+    config: ExperimentConfig,
+    out: Path,
+    reuse: Sequence[Path | str] = (),
+    console: TextIO | None = None,
+    command: str | None = None,
+    engine: str = "local",
+    address: str | None = None,
+    cpus_per_run: float = 2.0,
+) -> dict[str, Any]:
+    """Every seed's experiment (skipping those done), then the report across seeds; returns results.json."""
+    import sys
+
+    from gn_tools.experiments.dispatch import SeedJob, dispatch
+
+    console = console if console is not None else sys.stderr
+    if not config.seeds:
+        raise ExperimentError("run_seeds needs config.seeds")
+    out = Path(out).resolve()
+    top = out / "results.json"
+    settings = json.loads(json.dumps(json_ready(config_record(config))))
+    if top.exists():
+        previous = json.loads(top.read_text())
+        if previous.get("settings") != settings:
+            raise ExperimentError(f"{out} holds another experiment (its settings differ): choose a new --out")
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.monotonic()
+    results: dict[str, Any] = {
+        "experiment": config.kind,
+        "description": config.description,
+        "settings": settings,
+        "seeds": list(config.seeds),
+        "per_seed": {str(s): str(seed_dir(out, s).relative_to(out)) for s in config.seeds},
+        "status": "running",
+        "engine": engine,
+        "provenance": {"commit": commit(), "command": command or "", "machine": machine()},
+        "started": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
+    top.write_text(json.dumps(json_ready(results), indent=2) + "\n")
+    jobs = [
+        SeedJob(seed, seed_config(config, seed), seed_dir(out, seed), _seed_reuse(reuse, seed), command)
+        for seed in config.seeds
+    ]
+    print(f"[experiment] {config.kind}: seeds {list(config.seeds)} in {out} ({engine})", file=console, flush=True)
+    try:
+        per_seed = dispatch(jobs, engine, console, address=address, cpus_per_run=cpus_per_run)
+    except KeyboardInterrupt:
+        results["status"] = "interrupted"
+        top.write_text(json.dumps(json_ready(results), indent=2) + "\n")
+        raise
+    except ExperimentError as error:
+        results.update(status="failed", error=str(error))
+        top.write_text(json.dumps(json_ready(results), indent=2) + "\n")
+        raise
+    aggregated = aggregate(config, {seed: r["results"] for seed, r in per_seed.items()})
+    header = [
+        f"# {config.kind}: {config.description}",
+        "",
+        f"Profile **{config.profile}**"
+        + (f" (scale {config.scale:g})" if config.profile == "scaled" else "")
+        + f"; models {', '.join(m.label for m in config.models)}; planner {config.planner.planner} "
+        f"K={config.planner.candidates} H={config.planner.horizon}; episodes of {config.episode_steps} steps; "
+        f"seeds {', '.join(map(str, config.seeds))} (each seed's own report: seed_<s>/table.md).",
+    ]
+    table = table_markdown(config, aggregated, header)
+    plots = write_plots(config, aggregated, out)
+    (out / "table.md").write_text(table + "\n" + "\n".join(f"![{Path(p).stem}]({p})" for p in plots) + "\n")
+    results.update(
+        status="done",
+        aggregate=aggregated,
+        table="table.md",
+        plots=plots,
+        wall_s=round(time.monotonic() - started, 2),
+        ended=time.strftime("%Y-%m-%d %H:%M:%S"),
+    )
+    top.write_text(json.dumps(json_ready(results), indent=2) + "\n")
+    print(table, file=console)
+    return json.loads(top.read_text())
+
+
+def _seed_reuse(reuse: Sequence[Path | str], seed: int) -> list[Path]:
+    """``--reuse DIR`` of a seeded experiment: its ``seed_<s>`` for this seed; a single-seed output as it is."""
+    chosen = []
+    for path in map(Path, reuse):
+        own = seed_dir(path, seed)
+        chosen.append(own if (own / "results.json").exists() else path)
+    return chosen
