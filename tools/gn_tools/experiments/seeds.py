@@ -249,7 +249,10 @@ def run_seeds(
     address: str | None = None,
     cpus_per_run: float = 2.0,
 ) -> dict[str, Any]:
-    """Every seed's experiment (skipping those done), then the report across seeds; returns results.json."""
+    """Every seed's experiment (skipping those done), then the report across seeds; returns results.json.
+
+    ``out`` may hold this experiment with other seeds: the seeds asked for now are run (those done are
+    kept) and reported."""
     import sys
 
     from gn_tools.experiments.dispatch import SeedJob, dispatch
@@ -262,7 +265,10 @@ def run_seeds(
     settings = json.loads(json.dumps(json_ready(config_record(config))))
     if top.exists():
         previous = json.loads(top.read_text())
-        if previous.get("settings") != settings:
+        # More seeds (or fewer) may be asked of the same experiment later: only the other settings must match.
+        if {k: v for k, v in previous.get("settings", {}).items() if k != "seeds"} != {
+            k: v for k, v in settings.items() if k != "seeds"
+        }:
             raise ExperimentError(f"{out} holds another experiment (its settings differ): choose a new --out")
     out.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
