@@ -9,10 +9,11 @@ together: ``results.json``, ``table.md`` and PNG plots in ``runs/experiments/<na
 Experiments (``experiment:`` in the YAML)
 -----------------------------------------
 - ``learning_curve`` (Figure 4): per model one *online run* on ``robot``: ``train.random_steps``
-  uniform random actions, then the MPC on the newest weights while the model node retrains on
-  the aggregated buffer every ``train.train_every`` new transitions (``mpc.random_steps``,
-  ``model.train_every``). Result: the return of every complete episode against the samples
-  (global steps) at its end; table at ``checkpoints`` evenly spaced sample counts.
+  uniform random actions, then (once the first model is trained on them: ``mpc.wait_for_weights``)
+  the MPC on the newest weights while the model node retrains on the aggregated buffer every
+  ``train.train_every`` new transitions (``mpc.random_steps``, ``model.train_every``). Result: the
+  return of every complete episode against the samples (global steps) at its end; table at
+  ``checkpoints`` evenly spaced sample counts.
 - ``zero_shot`` (Figure 5): per robot of the tasks and per model one online run on the healthy
   robot (as above; or the checkpoint of an earlier output, ``--reuse``), then per task and model
   a *frozen run*: ``model.init_weights`` = that run's ``data_dir/checkpoint.pt``,

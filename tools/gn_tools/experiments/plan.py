@@ -183,7 +183,15 @@ def plan_runs(
                     robot,
                     model,
                     train.steps,
-                    params(model, robot, {}, gn_model=training, gn_mpc={"random_steps": train.random_steps}),
+                    # The paper's protocol: random actions, then the MPC on the model fitted to them (the
+                    # lockstep simulator waits for the first weights instead of stepping on at random).
+                    params(
+                        model,
+                        robot,
+                        {},
+                        gn_model=training,
+                        gn_mpc={"random_steps": train.random_steps, "wait_for_weights": True},
+                    ),
                 )
             )
     for task in config.tasks:

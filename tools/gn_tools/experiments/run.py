@@ -7,10 +7,12 @@ directory (:func:`execute_run`; a run from a checkpoint gets ``model.init_weight
 ``results.json`` (rewritten after each run, with ``status``: ``running``, ``failed``,
 ``interrupted`` or ``done``), and at the end writes the report (:mod:`gn_tools.experiments.report`).
 
-What the nodes do not allow (recorded per run in ``results.json``): data collection does not pause
-while the model trains (new weights arrive after their ``train_every`` multiple: ``weights``
-``global_step`` vs ``dataset_size``); that runs from a checkpoint planned from the first step is
-checked and recorded as ``mpc_weights_before_first_action`` and ``policy_start_step``.
+Online runs from scratch wait for the first weights after their random steps (``mpc.wait_for_weights``:
+the lockstep simulator waits), as the paper's first iteration does. What the nodes do not allow
+(recorded per run in ``results.json``): data collection does not pause while the model *re*trains
+(new weights arrive after their ``train_every`` multiple: ``weights`` ``global_step`` vs
+``dataset_size``); that runs from a checkpoint planned from the first step is checked and recorded
+as ``mpc_weights_before_first_action`` and ``policy_start_step``.
 """
 
 from __future__ import annotations
