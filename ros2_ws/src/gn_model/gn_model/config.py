@@ -198,6 +198,11 @@ class ModelNodeConfig:
     recent_fraction: float = 0.0
     """With ``gradient_steps_per_update``: share of every batch drawn from the transitions that arrived
     since the previous retraining (0: uniform over the buffer)."""
+    first_training_when_idle: float = 2.0
+    """Seconds without a new transition after which a node that has no weights yet trains on what it
+    has (at least 2 transitions) instead of waiting for ``train_every``: a lockstep controller waiting
+    for the first weights (``gn_mpc`` ``wait_for_weights``) stops the data, so a transition lost at the
+    start (before this node subscribed) would otherwise stall the run forever; 0: never."""
     batch_size: int = 0
     """Training batch size; 0: the preset's (gn_best 64), which its other settings were tuned with."""
     learning_rate: float = 0.0
@@ -226,6 +231,8 @@ class ModelNodeConfig:
             raise ValueError("torch_threads must be >= 1 and flush_period > 0")
         if self.train_every < 1 or self.epochs_per_update < 1 or self.batch_size < 0:
             raise ValueError("train_every and epochs_per_update must be >= 1, batch_size >= 0")
+        if self.first_training_when_idle < 0:
+            raise ValueError("first_training_when_idle must be >= 0")
         if self.gradient_steps_per_update < 0 or not 0.0 <= self.recent_fraction < 1.0:
             raise ValueError("gradient_steps_per_update must be >= 0 and recent_fraction in [0, 1)")
         if not (math.isfinite(self.learning_rate) and self.learning_rate >= 0):
@@ -241,6 +248,7 @@ PARAMETER_RANGES: dict[str, tuple[float, float]] = {
     "epochs_per_update": (1, 10**6),
     "gradient_steps_per_update": (0, 10**9),
     "recent_fraction": (0.0, 0.99),
+    "first_training_when_idle": (0.0, 3600.0),
     "batch_size": (0, 10**6),
     "learning_rate": (0.0, 10.0),
     "seed": (0, 2**31 - 1),

@@ -78,6 +78,7 @@ class ModelNode(Node):
         self.validation_loss = math.nan
         self._load_initial_model()
         self.new_transitions = 0
+        self.last_transition_at = time.monotonic()
         self.training: BackgroundTraining | None = None
         self.training_started = 0.0
         self.training_size = 0
@@ -195,6 +196,7 @@ class ModelNode(Node):
                     transition.episode, transition.step, transition.state, transition.action, transition.next_state
                 )
                 self.new_transitions += 1
+                self.last_transition_at = time.monotonic()
         except ValueError as error:
             self.get_logger().warning(f"dropped state {msg.episode}/{msg.step}: {error}", throttle_duration_sec=5.0)
 
@@ -220,8 +222,17 @@ class ModelNode(Node):
                 self._finish_training(self.training)
                 self.training = None
             return
-        if self.model is None or self.new_transitions < self.config.train_every or len(self.buffer) < 2:
+        if self.model is None or len(self.buffer) < 2 or self.new_transitions == 0:
             return
+        idle_for = time.monotonic() - self.last_transition_at
+        waited_on = self.version == 0 and 0 < self.config.first_training_when_idle <= idle_for
+        if self.new_transitions < self.config.train_every and not waited_on:
+            return
+        if self.new_transitions < self.config.train_every:
+            self.get_logger().info(
+                f"no new transition for {idle_for:.1f} s and no weights yet: training on the {len(self.buffer)} "
+                f"there are (train_every {self.config.train_every}; first_training_when_idle)"
+            )
         recent, self.new_transitions = self.new_transitions, 0
         data = self.buffer.snapshot()
         self.training_size = len(data)
