@@ -39,3 +39,24 @@ def test_zero_change_baseline_scores_about_one_on_its_own_scale() -> None:
     # No change misses the whole change: MSE = variance + mean^2 >= variance, close for small means.
     assert 0.95 < baseline["one_step"]["norm"] < 1.5
     assert np.isclose(baseline["one_step"]["rmse"], np.sqrt(np.mean(np.square(data.deltas))))
+
+
+def test_seeds_make_one_resumable_report_and_a_mean_sd_table(tmp_path, capsys) -> None:
+    out = tmp_path / "seeds.json"
+    arguments = [
+        "--train-transitions", "300", "--test-transitions", "200", "--finetune-transitions", "200",
+        "--episode-steps", "100", "--epochs", "1", "--finetune-epochs", "1", "--presets", "gn_fast,mlp",
+        "--horizon", "5", "--faults", "cripple", "--no-bfloat16", "--out", str(out), "--seeds", "4,5",
+    ]  # fmt: skip
+    assert main(arguments) == 0
+    report = json.loads(out.read_text())
+    assert sorted(report["seeds"]) == ["4", "5"] and report["seeds"]["5"]["settings"]["seed"] == 5
+    errors = [report["seeds"][s]["results"]["mlp"]["zero_shot"]["healthy"]["one_step"]["norm"] for s in ("4", "5")]
+    printed = capsys.readouterr().out
+    mean, sd = np.mean(errors), np.std(errors, ddof=1)
+    assert f"{mean:.3f} ± {sd:.3f}" in printed and "| cripple 0-shot | cripple tuned |" in printed
+    # Rerun: both seeds are there, nothing is trained again; other settings are refused.
+    before = out.read_text()
+    assert main(arguments) == 0 and out.read_text() == before
+    assert "already in" in capsys.readouterr().out
+    assert main([*arguments[:-4], "--horizon", "6", "--out", str(out), "--seeds", "4"]) == 2

@@ -346,6 +346,73 @@ def format_table(report: dict) -> str:
     return "\n".join(lines)
 
 
+def _cells(entry: dict, columns: list[tuple[str, str, str]], zero_change: bool) -> list[dict | None]:
+    cells = []
+    for _, kind, test in columns:
+        cell = entry.get(test) if zero_change else entry[kind].get(test)
+        cells.append(None if zero_change and kind == "fine_tuned" else cell)
+    return cells
+
+
+def _sample_sd(values: np.ndarray) -> float:
+    return float(np.std(values, ddof=1)) if len(values) > 1 else 0.0
+
+
+def seeds_table(reports: dict[str, dict]) -> str:
+    """Markdown: every preset's normalised 1-step / H-step errors, mean ± sample sd over the seeds'
+    reports (same settings apart from the seed); the lowest mean of each column in bold (zero-change
+    excluded)."""
+    first = next(iter(reports.values()))
+    horizon, faults = first["settings"]["horizon"], first["settings"]["faults"]
+    columns = [("healthy", "zero_shot", "healthy")]
+    for fault in faults:
+        columns += [(f"{fault} 0-shot", "zero_shot", fault), (f"{fault} tuned", "fine_tuned", fault)]
+    names = list(first["results"])
+    stats: dict[str, list[tuple[float, float, float, float] | None]] = {}
+    for name in names:
+        per_seed = [_cells(r["results"][name], columns, name == "zero_change") for r in reports.values()]
+        row = []
+        for index in range(len(columns)):
+            cells = [cells[index] for cells in per_seed]
+            if any(c is None for c in cells):
+                row.append(None)
+                continue
+            one = np.array([c["one_step"]["norm"] for c in cells])
+            many = np.array([c[f"{horizon}_step"]["norm"] for c in cells])
+            row.append((float(one.mean()), _sample_sd(one), float(many.mean()), _sample_sd(many)))
+        stats[name] = row
+    best_one = [
+        min((stats[n][i][0] for n in names if n != "zero_change" and stats[n][i]), default=None)
+        for i in range(len(columns))
+    ]
+    best_many = [
+        min((stats[n][i][2] for n in names if n != "zero_change" and stats[n][i]), default=None)
+        for i in range(len(columns))
+    ]
+    lines = [
+        f"Normalised error, mean ± sd over seeds {', '.join(reports)} (each cell: 1-step / {horizon}-step; "
+        "bold: the lowest mean of the column)",
+        "",
+        "| preset | " + " | ".join(title for title, _, _ in columns) + " |",
+        "|---|" + "---|" * len(columns),
+    ]
+    for name in names:
+        cells = []
+        for index, value in enumerate(stats[name]):
+            if value is None:
+                cells.append("")
+                continue
+            one = f"{value[0]:.3f} ± {value[1]:.3f}"
+            many = f"{value[2]:.3f} ± {value[3]:.3f}"
+            if name != "zero_change" and value[0] == best_one[index]:
+                one = f"**{one}**"
+            if name != "zero_change" and value[2] == best_many[index]:
+                many = f"**{many}**"
+            cells.append(f"{one} / {many}")
+        lines.append(f"| {name.replace('_', '-') if name == 'zero_change' else name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="bench_model", description=__doc__.split("\n\n")[0])
     defaults = BenchmarkConfig()
@@ -363,6 +430,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--horizon", type=int, default=defaults.horizon)
     parser.add_argument("--faults", default=",".join(defaults.faults), help="comma list of cripple, blocks (or '')")
     parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument(
+        "--seeds",
+        help="comma list: the benchmark once per seed (data, weights, training), the report keyed by seed and "
+        "rewritten after each (rerunning with the same --out skips the seeds done), and a table of mean ± sd",
+    )
     parser.add_argument("--threads", type=int, default=defaults.threads)
     parser.add_argument("--device", default=defaults.device)
     parser.add_argument("--no-bfloat16", action="store_true", help="skip the bfloat16 planning-precision check")
@@ -399,14 +471,51 @@ def main(argv: list[str] | None = None) -> int:
         device=args.device,
         bfloat16=not args.no_bfloat16,
     )
-    report = run_benchmark(config)
-    report["command"] = " ".join(["scripts/bench_model", *(argv if argv is not None else sys.argv[1:])])
+    command = " ".join(["scripts/bench_model", *(argv if argv is not None else sys.argv[1:])])
     runs = os.path.join(os.environ.get("GN_REPO", "."), "runs")
     out = args.out or os.path.join(runs, f"bench_model-{args.robot}-{time.strftime('%Y%m%d-%H%M%S')}.json")
+    if args.seeds:
+        try:
+            seeds = [int(seed) for seed in args.seeds.split(",") if seed.strip()]
+        except ValueError:
+            parser.error(f"--seeds takes comma-separated integers, got {args.seeds!r}")
+        return _run_seeds(config, seeds, out, command)
+    report = run_benchmark(config)
+    report["command"] = command
     write_json(out, report)
     print()
     print(format_table(report))
     print(f"[bench] {report['command']}: {report['seconds']:.0f} s; report written to {out}")
+    return 0
+
+
+def _run_seeds(config: BenchmarkConfig, seeds: list[int], out: str, command: str) -> int:
+    """One benchmark per seed into one report (``{"seeds": {seed: report}}``), resumed from ``out``."""
+    import json
+
+    from gn_tools.provenance import commit
+
+    with open(out) if os.path.exists(out) else open(os.devnull) as previous_file:
+        text = previous_file.read()
+    report = json.loads(text) if text else {"seeds": {}}
+    base = {k: v for k, v in _settings(config).items() if k != "seed"}
+    for seed in seeds:
+        if str(seed) in report["seeds"]:
+            previous = {k: v for k, v in report["seeds"][str(seed)]["settings"].items() if k != "seed"}
+            if json.loads(json.dumps(previous)) != json.loads(json.dumps(base)):
+                print(f"[bench] ERROR: {out} holds seed {seed} with other settings; use another --out", file=sys.stderr)
+                return 2
+            print(f"[bench] seed {seed}: already in {out}")
+            continue
+        print(f"[bench] seed {seed} ({len(report['seeds'])} of {len(seeds)} done)")
+        one = run_benchmark(dataclasses.replace(config, seed=seed))
+        one.update(command=command, commit=commit())
+        report["seeds"][str(seed)] = one
+        write_json(out, report)
+    chosen = {str(seed): report["seeds"][str(seed)] for seed in seeds}
+    print()
+    print(seeds_table(chosen))
+    print(f"[bench] {command}: report written to {out}")
     return 0
 
 
