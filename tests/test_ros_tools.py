@@ -108,3 +108,47 @@ def test_subscriber_gate_opens_on_the_count_or_on_timeout(monkeypatch) -> None: 
     now[0] = 15.1
     assert late.ready() and "acting anyway" in lines[-1]
     assert SubscriberGate(FakeNode(), FakePublisher(), required=0, timeout=1.0).ready()
+
+
+def test_reader_gate_opens_when_the_named_node_subscribes_or_on_timeout(monkeypatch) -> None:  # noqa: ANN001
+    import time
+    from types import SimpleNamespace
+
+    from gn_ros.node_tools import ReaderGate
+
+    now = [0.0]
+    monkeypatch.setattr(time, "monotonic", lambda: now[0])
+    lines: list[str] = []
+
+    class Logger:
+        def info(self, text: str) -> None:
+            lines.append(text)
+
+        warning = info
+
+    class FakeNode:
+        readers: tuple[str, ...] = ()
+
+        def get_logger(self) -> Logger:
+            return Logger()
+
+        def resolve_topic_name(self, topic: str) -> str:
+            return "/ns/" + topic
+
+        def get_subscriptions_info_by_topic(self, topic: str) -> list:
+            assert topic == "/ns/gn_sim/state"
+            return [SimpleNamespace(node_name=name) for name in self.readers]
+
+    node = FakeNode()
+    gate = ReaderGate(node, "gn_model", timeout=30.0)
+    node.readers = ("gn_recorder", "gn_mpc")
+    assert not gate.ready()
+    node.readers = ("gn_recorder", "gn_mpc", "gn_model")
+    now[0] = 1.25
+    assert gate.ready() and gate.ready()
+    assert lines[-1] == "gn_model subscribes to gn_sim/state (after 1.25 s)"
+    late = ReaderGate(FakeNode(), "gn_model", timeout=5.0)
+    assert not late.ready()
+    now[0] = 6.3
+    assert late.ready() and "acting anyway" in lines[-1]
+    assert ReaderGate(FakeNode(), "", timeout=1.0).ready()

@@ -12,7 +12,8 @@ are waited for (ready files); then the simulator, and once both tools receive it
 lockstep step 0 waits for an action), the other nodes in ``config.nodes`` order. The controller
 is told how many subscribers its ``gn_sim/action`` will have (``action_subscribers``: the
 simulator and the recorder) and sends no action before they are matched, since discovering a new
-process can take DDS seconds. So the tools count every control step from the first, the fault
+process can take DDS seconds; the MPC also waits for the model node's ``gn_sim/state`` subscription
+(``state_reader``). So the tools count every control step from the first, the fault
 runner's steps match the bag's, and the bag holds every action. The run
 ends when the fault runner has seen ``total_steps`` control steps (it exits 0; the bag has a few
 more, taken while stopping), on Ctrl-C/SIGTERM, or when any process dies (reported with its log
@@ -288,6 +289,11 @@ def run_stack(
             # new process takes up to seconds, and a fast lockstep run would step without them otherwise.
             expected = int("gn_sim" in merged) + int(bool(config.record))
             parsed.append(Override(controller, "action_subscribers", expected))
+    mpc_set = {o.name for o in parsed if o.node in (None, "gn_mpc")} | set(config.params.get("gn_mpc", {}))
+    if "gn_mpc" in merged and "gn_model" in merged and "state_reader" not in mpc_set:
+        # ... and for the model node's state subscription: its buffer gets the random steps from the first
+        # (a controller waiting for the first weights would otherwise wait for a model that saw nothing).
+        parsed.append(Override("gn_mpc", "state_reader", "gn_model"))
     if merged.get("gn_mpc", {}).get("model") == "oracle" and "gn_model" in merged:
         # The oracle plans on the true physics: a model node would only train for nothing (CPU).
         print("[launch] the controller plans on the oracle: not starting gn_model", file=console)

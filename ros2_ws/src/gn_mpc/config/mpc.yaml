@@ -12,5 +12,6 @@ gn_mpc:
     torch_threads: 1           # planning threads; 1 leaves a core to the simulator and the training thread
     action_subscribers: 0      # wait for this many gn_sim/action subscribers before acting (scripts/launch sets it)
     subscriber_timeout: 30.0   # ... for at most this many seconds
+    state_reader: ""           # wait for this node's gn_sim/state subscription (scripts/launch: gn_model)
     wait_for_weights: false    # learned: no action before the first weights (evaluating a given model)
     publish_path: true         # gn_mpc/predicted_path: the chosen plan rolled out by the model

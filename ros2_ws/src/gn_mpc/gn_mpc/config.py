@@ -43,7 +43,11 @@ class MPCConfig:
     simulator, plus a recorder: then a bag holds every action from the first). 0: act at once.
     ``scripts/launch`` sets it for the nodes and tools it starts."""
     subscriber_timeout: float = 30.0
-    """Seconds to wait for ``action_subscribers``; then act anyway, with a warning."""
+    """Seconds to wait for ``action_subscribers`` (and ``state_reader``); then act anyway, with a warning."""
+    state_reader: str = ""
+    """Before the first action, wait until the node of this name subscribes to ``gn_sim/state`` (the model
+    node, whose buffer must get the random steps from the first; ``scripts/launch`` sets ``gn_model`` when it
+    starts one). '' : no wait."""
     wait_for_weights: bool = False
     """``learned`` mode: send no action before the first ``gn_model/weights`` (instead of random ones),
     however long that takes; the lockstep simulator waits. For evaluating a given model from step 0

@@ -40,6 +40,7 @@ from gn_ros.node_tools import (
     LATCHED_QOS,
     PATH_QOS,
     STATE_QOS,
+    ReaderGate,
     SubscriberGate,
     declare_config,
     diagnostics,
@@ -102,6 +103,7 @@ class MPCNode(Node):
         self.action_gate = SubscriberGate(
             self, self.action_pub, self.config.action_subscribers, self.config.subscriber_timeout
         )
+        self.reader_gate = ReaderGate(self, self.config.state_reader, self.config.subscriber_timeout)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, "diagnostics", DIAGNOSTICS_QOS)
         self.path_pub = self.create_publisher(Path, "gn_mpc/predicted_path", PATH_QOS)
         self.create_subscription(RobotState, "gn_sim/state", self.on_state, STATE_QOS)
@@ -207,7 +209,7 @@ class MPCNode(Node):
             self._apply_faults()
             if msg is None:
                 continue
-            if not self.action_gate.ready() or not self._weights_ready():
+            if not self.action_gate.ready() or not self.reader_gate.ready() or not self._weights_ready():
                 with self.lock:  # keep the state for when the gate opens, unless a newer one came
                     self.pending = self.pending or msg
                 self.mode = "waiting"

@@ -31,7 +31,6 @@ from gn_ros.topics import ACTION_TOPIC, DIAGNOSTICS_TOPIC, FAULTS_TOPIC, PATH_TO
 ConfigT = TypeVar("ConfigT")
 
 
-
 def qos_of(topic: str) -> QoSProfile:
     """The QoS profile the contract gives the publisher of ``topic`` (:data:`gn_ros.topics.TOPICS`)."""
     info = TOPICS[topic]
@@ -190,6 +189,42 @@ class SubscriberGate:
             logger.warning(
                 f"only {matched} of {self.required} subscriber(s) of {topic} after {self.timeout:g} s; acting anyway"
             )
+            self.open = True
+        return self.open
+
+
+class ReaderGate:
+    """Holds a controller's first action until the node ``reader`` subscribes to ``topic`` (in the ROS graph).
+
+    The model node learns from ``gn_sim/state``: a lockstep run whose controller acts before that
+    subscription exists steps its random phase without the model seeing it (and a controller that
+    then waits for the first weights waits forever). After ``timeout`` seconds it opens anyway, with
+    a warning. ``reader`` '' : open at once.
+    """
+
+    def __init__(self, node: Node, reader: str, timeout: float, topic: str = "gn_sim/state") -> None:
+        self.node, self.reader, self.topic, self.timeout = node, reader, topic, float(timeout)
+        self.started: float | None = None
+        self.open = not reader
+
+    def ready(self) -> bool:
+        """True once ``reader`` subscribes (or the wait timed out); logs the wait once and its end."""
+        if self.open:
+            return True
+        import time
+
+        now = time.monotonic()
+        logger = self.node.get_logger()
+        if self.started is None:
+            self.started = now
+            logger.info(f"waiting for {self.reader} to subscribe to {self.topic} before acting")
+        resolved = self.node.resolve_topic_name(self.topic)
+        readers = {info.node_name for info in self.node.get_subscriptions_info_by_topic(resolved)}
+        if self.reader in readers:
+            logger.info(f"{self.reader} subscribes to {self.topic} (after {now - self.started:.2f} s)")
+            self.open = True
+        elif now - self.started > self.timeout:
+            logger.warning(f"{self.reader} does not subscribe to {self.topic} after {self.timeout:g} s; acting anyway")
             self.open = True
         return self.open
 
