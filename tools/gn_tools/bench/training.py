@@ -149,6 +149,41 @@ def run_one(
     }
 
 
+THROUGHPUT_CASES = (
+    ("gn_best", 64), ("gn_fast", 64), ("mlp", 512), ("mlp_tuned", 128),
+    ("mlp", 64), ("gn_best", 512), ("gn_best", 128), ("mlp", 128),
+)  # fmt: skip
+"""(preset, batch size) pairs of ``--throughput``: each preset at its own batch and at the others'."""
+
+
+def throughput(robot: str = "half_cheetah", transitions: int = 8000, threads: int = 1) -> list[dict]:
+    """Training transitions per second of gradient steps (2 epochs on ``transitions``) per preset and batch."""
+    import torch
+
+    from gn_model.presets import build_model, preset
+    from gn_model.training import Trainer
+    from gn_robot.topology import robot_topology
+    from gn_tools.collect import collect_transitions
+
+    torch.set_num_threads(threads)
+    data = collect_transitions(robot, transitions, 0, 200, "mixed")
+    rows = []
+    for name, batch in THROUGHPUT_CASES:
+        chosen = preset(name)
+        model = build_model(chosen.model.architecture, name, robot_topology(robot), "cpu", seed=0)
+        result = Trainer(model, dataclasses.replace(chosen.train, epochs=2, batch_size=batch)).fit(data)
+        rows.append(
+            {
+                "preset": name,
+                "batch": batch,
+                "default_batch": chosen.train.batch_size,
+                "transitions_per_second": round(result.transitions_per_second),
+            }
+        )
+        print(f"[bench_training] {rows[-1]}", flush=True)
+    return rows
+
+
 def _key(preset_name: str, schedule: str, seed: int) -> str:
     return f"{preset_name}|{schedule}|{seed}"
 
@@ -244,7 +279,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--table", type=Path, nargs="+", metavar="REPORT", help="only print the table of these reports (merged)"
     )
+    parser.add_argument(
+        "--throughput", type=Path, metavar="JSON", help="only measure training throughput per preset and batch size"
+    )
     args = parser.parse_args(argv)
+    if args.throughput:
+        write_json(args.throughput, throughput(args.robot, threads=args.threads))
+        return 0
     if args.table:
         reports = [json.loads(path.read_text()) for path in args.table]
         if any(r["settings"] != reports[0]["settings"] for r in reports):
