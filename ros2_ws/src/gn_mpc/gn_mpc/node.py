@@ -52,6 +52,9 @@ if TYPE_CHECKING:
     from gn_mpc.oracle import OracleModel
 
 PLAN_TIME_WINDOW = 200
+MAX_STATE_MAGNITUDE = 1e6
+"""States with a larger value (m, rad, m/s, rad/s) are refused: no robot state is that large, and MuJoCo
+fed with one (the oracle) can fail inside its rollout threads, where the error ends the process."""
 WARN_PERIOD_S = 5.0
 
 
@@ -253,6 +256,10 @@ class MPCNode(Node):
             learned, version, oracle, topology = self.learned_model, self.weights_version, self.oracle, self.topology
         if not np.all(np.isfinite(state)):
             raise ValueError("the state has NaN or infinite values; not answered")
+        if np.max(np.abs(state), initial=0.0) > MAX_STATE_MAGNITUDE:
+            raise ValueError(
+                f"the state has values beyond {MAX_STATE_MAGNITUDE:g} (no state of the robot); not answered"
+            )
         if topology is not None and (state.size != topology.state_dim or action_dim != topology.action_dim):
             raise ValueError(
                 f"the state has {state.size} values and {action_dim} joints; the simulated {topology.robot} has "
@@ -268,8 +275,10 @@ class MPCNode(Node):
             low = self.action_low if self.action_low is not None else -np.ones(action_dim)
             high = self.action_high if self.action_high is not None else np.ones(action_dim)
             fault_time, control_dt = self.fault_time, self.control_dt
-        if self.planner is None or self.planner_bounds is None or not (
-            np.array_equal(self.planner_bounds[0], low) and np.array_equal(self.planner_bounds[1], high)
+        if (
+            self.planner is None
+            or self.planner_bounds is None
+            or not (np.array_equal(self.planner_bounds[0], low) and np.array_equal(self.planner_bounds[1], high))
         ):  # none yet, or a new robot_description changed the control range
             self.planner = make_planner(
                 self.config.planner,

@@ -47,6 +47,10 @@ _CTRL = int(mujoco.mjtState.mjSTATE_CTRL)
 _CTRL_XFRC = int(mujoco.mjtState.mjSTATE_CTRL) | int(mujoco.mjtState.mjSTATE_XFRC_APPLIED)
 
 
+MAX_STATE_MAGNITUDE = 1e6
+"""Largest absolute state value (m, rad, m/s, rad/s) the oracle simulates."""
+
+
 @dataclass(frozen=True)
 class OracleConfig:
     """Threads and memory of the oracle's MuJoCo rollouts."""
@@ -89,7 +93,9 @@ class OracleModel:
         self._fault_time: float | None = None
         self._scratch = self.physics.data
         self._thread_data = [mujoco.MjData(self.model) for _ in range(max(1, config.threads))]
-        self._pool = mj_rollout.Rollout(nthread=config.threads if config.threads > 1 else 0)
+        # The rollout pool starts with the first rollout, on the thread that plans: mujoco's thread pool is
+        # not thread-safe, and a node builds oracles on its executor thread while another one plans.
+        self._pool: mj_rollout.Rollout | None = None
         self._state_size = mujoco.mj_stateSize(self.model, _FULL)
         self._xfrc_size = 6 * self.model.nbody
         self._index_robot_state()
@@ -190,6 +196,9 @@ class OracleModel:
             raise ValueError(f"state has {state.size} values; {self.robot} needs {self.topology.state_dim}")
         if not np.all(np.isfinite(state)):
             raise ValueError("state contains NaN or infinite values")
+        if np.max(np.abs(state), initial=0.0) > MAX_STATE_MAGNITUDE:
+            # MuJoCo errors inside the rollout pool's threads cannot be caught: they end the process.
+            raise ValueError(f"state has values beyond {MAX_STATE_MAGNITUDE:g}: not a state of the robot")
         data = self._scratch
         mujoco.mj_resetData(self.model, data)
         self.physics.set_robot_state(unpack_state(state, self.topology.num_nodes), data)
@@ -228,6 +237,8 @@ class OracleModel:
         batch = control.shape[0]
         threads = len(self._thread_data) if self.config.threads > 1 else 1
         chunk = max(1, batch // (threads * self.config.jobs_per_thread))
+        if self._pool is None:
+            self._pool = mj_rollout.Rollout(nthread=self.config.threads if self.config.threads > 1 else 0)
         states, _ = self._pool.rollout(
             self.model,
             self._thread_data if threads > 1 else self._thread_data[0],
@@ -320,7 +331,7 @@ class OracleModel:
         return torch.as_tensor(result)
 
     def close(self) -> None:
-        """Stop the rollout thread pool."""
+        """Stop the rollout thread pool (if a rollout started it); call it on the thread that planned."""
         if self._pool is not None:
             self._pool.close()
             self._pool = None
