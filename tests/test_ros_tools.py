@@ -110,9 +110,10 @@ def test_subscriber_gate_opens_on_the_count_or_on_timeout(monkeypatch) -> None: 
     assert SubscriberGate(FakeNode(), FakePublisher(), required=0, timeout=1.0).ready()
 
 
-def test_reader_gate_opens_when_the_named_node_subscribes_or_on_timeout(monkeypatch) -> None:  # noqa: ANN001
+def test_reader_gate_opens_when_the_named_node_reports_a_state_or_on_timeout(monkeypatch) -> None:  # noqa: ANN001
     import time
-    from types import SimpleNamespace
+
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
     from gn_ros.node_tools import ReaderGate
 
@@ -127,28 +128,33 @@ def test_reader_gate_opens_when_the_named_node_subscribes_or_on_timeout(monkeypa
         warning = info
 
     class FakeNode:
-        readers: tuple[str, ...] = ()
+        callback = None
 
         def get_logger(self) -> Logger:
             return Logger()
 
-        def resolve_topic_name(self, topic: str) -> str:
-            return "/ns/" + topic
+        def create_subscription(self, kind, topic, callback, qos):  # noqa: ANN001, ANN202, ARG002
+            assert kind is DiagnosticArray and topic == "diagnostics"
+            self.callback = callback
+            return object()
 
-        def get_subscriptions_info_by_topic(self, topic: str) -> list:
-            assert topic == "/ns/gn_sim/state"
-            return [SimpleNamespace(node_name=name) for name in self.readers]
+    def report(node: FakeNode, name: str, received: str) -> None:
+        status = DiagnosticStatus(hardware_id=name, values=[KeyValue(key="states_received", value=received)])
+        node.callback(DiagnosticArray(status=[status]))
 
     node = FakeNode()
     gate = ReaderGate(node, "gn_model", timeout=30.0)
-    node.readers = ("gn_recorder", "gn_mpc")
     assert not gate.ready()
-    node.readers = ("gn_recorder", "gn_mpc", "gn_model")
+    report(node, "gn_model", "0")  # up, but no state yet
+    report(node, "gn_mpc", "5")  # another node's count
+    assert not gate.ready()
+    report(node, "gn_model", "1")
     now[0] = 1.25
     assert gate.ready() and gate.ready()
-    assert lines[-1] == "gn_model subscribes to gn_sim/state (after 1.25 s)"
+    assert lines[-1] == "gn_model receives gn_sim/state (after 1.25 s)"
     late = ReaderGate(FakeNode(), "gn_model", timeout=5.0)
     assert not late.ready()
     now[0] = 6.3
     assert late.ready() and "acting anyway" in lines[-1]
-    assert ReaderGate(FakeNode(), "", timeout=1.0).ready()
+    silent = FakeNode()
+    assert ReaderGate(silent, "", timeout=1.0).ready() and silent.callback is None  # no subscription

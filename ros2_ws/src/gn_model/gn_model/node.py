@@ -78,6 +78,7 @@ class ModelNode(Node):
         self.validation_loss = math.nan
         self._load_initial_model()
         self.new_transitions = 0
+        self.states_received = 0  # every gn_sim/state message, repeats and refused ones too (diagnostics)
         self.last_transition_at = time.monotonic()
         self.training: BackgroundTraining | None = None
         self.training_started = 0.0
@@ -169,6 +170,7 @@ class ModelNode(Node):
 
     # --- data ----------------------------------------------------------------------------
     def on_state(self, msg: RobotState, info: dict | None = None) -> None:
+        self.states_received += 1
         # A simulator restarted (killed and started again) counts its steps afresh and may, by chance,
         # continue exactly where the old one stopped: a node that matched the new one late gets its step
         # k + 1 after the old one's step k. Two signs of another stream break the chain: a gap in the
@@ -322,6 +324,7 @@ class ModelNode(Node):
             "weights_version": self.version,
             "training": self.training is not None,
             "ignored_states": self.pairer.ignored,
+            "states_received": self.states_received,
             "training_s_total": self.training_s_total,
             "process_cpu_s": time.process_time(),
         }

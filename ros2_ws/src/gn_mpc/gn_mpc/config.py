@@ -45,9 +45,9 @@ class MPCConfig:
     subscriber_timeout: float = 30.0
     """Seconds to wait for ``action_subscribers`` (and ``state_reader``); then act anyway, with a warning."""
     state_reader: str = ""
-    """Before the first action, wait until the node of this name subscribes to ``gn_sim/state`` (the model
-    node, whose buffer must get the random steps from the first; ``scripts/launch`` sets ``gn_model`` when it
-    starts one). '' : no wait."""
+    """Before the first action, wait until the node of this name reports in its diagnostics that it receives
+    ``gn_sim/state`` (``states_received``: the model node, whose buffer must get the random steps from the
+    first; ``scripts/launch`` sets ``gn_model`` when it starts one). '' : no wait."""
     wait_for_weights: bool = False
     """``learned`` mode: send no action before the first ``gn_model/weights`` (instead of random ones),
     however long that takes; the lockstep simulator waits. For evaluating a given model from step 0

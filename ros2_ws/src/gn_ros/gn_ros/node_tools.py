@@ -194,21 +194,38 @@ class SubscriberGate:
 
 
 class ReaderGate:
-    """Holds a controller's first action until the node ``reader`` subscribes to ``topic`` (in the ROS graph).
+    """Holds a controller's first action until the node ``reader`` has received a ``gn_sim/state``.
 
-    The model node learns from ``gn_sim/state``: a lockstep run whose controller acts before that
-    subscription exists steps its random phase without the model seeing it (and a controller that
-    then waits for the first weights waits forever). After ``timeout`` seconds it opens anyway, with
-    a warning. ``reader`` '' : open at once.
+    The model node learns from ``gn_sim/state``; a lockstep run whose controller acts before the model
+    node's subscription is matched steps its random phase unseen (and a controller that then waits
+    for the first weights waits for a model that saw nothing). The ROS graph showing the subscription
+    is not enough: DDS may not have matched it with the simulator's writer yet. So the gate waits for
+    proof: the reader's own diagnostics (``hardware_id`` = its node name) with ``states_received`` >= 1
+    (the lockstep simulator re-publishes the state it waits on, so the reader gets one). After
+    ``timeout`` seconds it opens anyway, with a warning. ``reader`` '' : open at once.
     """
 
-    def __init__(self, node: Node, reader: str, timeout: float, topic: str = "gn_sim/state") -> None:
-        self.node, self.reader, self.topic, self.timeout = node, reader, topic, float(timeout)
+    def __init__(self, node: Node, reader: str, timeout: float) -> None:
+        self.node, self.reader, self.timeout = node, reader, float(timeout)
         self.started: float | None = None
         self.open = not reader
+        self.seen = False  # set by the diagnostics callback (executor thread), read by ready()
+        self.subscription = None
+        if reader:
+            self.subscription = node.create_subscription(
+                DiagnosticArray, "diagnostics", self._on_diagnostics, DIAGNOSTICS_QOS
+            )
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if status.hardware_id != self.reader:
+                continue
+            received = next((kv.value for kv in status.values if kv.key == "states_received"), "0")
+            if received.isdigit() and int(received) >= 1:
+                self.seen = True
 
     def ready(self) -> bool:
-        """True once ``reader`` subscribes (or the wait timed out); logs the wait once and its end."""
+        """True once ``reader`` reported a received state (or the wait timed out); logs the wait and its end."""
         if self.open:
             return True
         import time
@@ -217,16 +234,14 @@ class ReaderGate:
         logger = self.node.get_logger()
         if self.started is None:
             self.started = now
-            logger.info(f"waiting for {self.reader} to subscribe to {self.topic} before acting")
-        resolved = self.node.resolve_topic_name(self.topic)
-        readers = {info.node_name for info in self.node.get_subscriptions_info_by_topic(resolved)}
-        if self.reader in readers:
-            logger.info(f"{self.reader} subscribes to {self.topic} (after {now - self.started:.2f} s)")
+            logger.info(f"waiting until {self.reader} receives gn_sim/state before acting")
+        if self.seen:
+            logger.info(f"{self.reader} receives gn_sim/state (after {now - self.started:.2f} s)")
             self.open = True
         elif now - self.started > self.timeout:
-            logger.warning(f"{self.reader} does not subscribe to {self.topic} after {self.timeout:g} s; acting anyway")
+            logger.warning(f"{self.reader} reported no gn_sim/state after {self.timeout:g} s; acting anyway")
             self.open = True
-        return self.open
+        return self.open  # the subscription stays (destroying it here would race the executor thread)
 
 
 def spin_node(
