@@ -329,7 +329,7 @@ def run_experiment(
         write()
         raise
     results["results"] = experiment_results(config, records, reused)
-    table, plots = write_report(config, results["results"], out, len(records), time.monotonic() - started)
+    table, plots = write_report(config, results["results"], out, len(records), wall_before + time.monotonic() - started)
     results.update(status="done", plots=plots, table="table.md", ended=time.strftime("%Y-%m-%d %H:%M:%S"))
     write()
     print(table.split("![")[0], file=console)
