@@ -93,3 +93,33 @@ def test_two_seeds_through_a_local_ray_instance(tmp_path: Path) -> None:
     # Rerun locally: both seeds are done, so nothing runs; the report is the same.
     again = run_seeds(config, out, console=io.StringIO(), engine="local")
     assert again["aggregate"] == results["aggregate"]
+
+
+def test_every_kind_plots_for_one_seed_and_across_seeds(tmp_path: Path) -> None:
+    from gn_tools.experiments.report import write_plots
+    from gn_tools.experiments.seeds import write_plots as write_seed_plots
+
+    for kind in ("zero_shot", "fine_tuning"):
+        config = build_experiment(kind, smoke=True, settings=["seeds=[0, 1]"])
+        labels = [m.label for m in config.models]
+        if kind == "zero_shot":
+            one = {
+                "transfer": {
+                    t.name: {lb: {"mean_return": 5.0, "std_return": 1.0} for lb in labels} for t in config.tasks
+                }
+            }
+            stats = {"mean": 5.0, "ci95": 2.0, "n": 2, "values": [4.0, 6.0]}
+            across = {"transfer": {t.name: {lb: stats for lb in labels} for t in config.tasks}}
+        else:
+            curve = {"rows": [{"samples": 10, "mean_return": 1.0, "episodes": 1}], "points": [(10, 1.0)]}
+            one = {
+                "curves": {t.name: {lb: {"fine_tuned": curve, "scratch": curve} for lb in labels} for t in config.tasks}
+            }
+            row = {"samples": 10, "mean": 1.0, "ci95": 0.5, "n": 2, "values": [0.5, 1.5], "by_seed": {0: 0.5, 1: 1.5}}
+            across = {"curves": {t.name: {lb: {"fine_tuned": {"rows": [row]}} for lb in labels} for t in config.tasks}}
+        (tmp_path / kind).mkdir()
+        assert write_plots(config, one, tmp_path / kind) == [f"{kind}.png"]
+        (tmp_path / f"{kind}_seeds").mkdir()
+        assert write_seed_plots(config, across, tmp_path / f"{kind}_seeds") == [f"{kind}.png"]
+        assert (tmp_path / kind / f"{kind}.png").stat().st_size > 0
+        assert (tmp_path / f"{kind}_seeds" / f"{kind}.png").stat().st_size > 0

@@ -76,36 +76,18 @@ def table(groups: dict[str, list[dict[str, Any]]]) -> str:
 
 
 def plot(groups: dict[str, list[dict[str, Any]]], out: Path) -> None:
-    from gn_tools.experiments.report import _pyplot
+    from gn_tools.experiments.report import _pyplot, save_figure
+    from gn_tools.experiments.seeds import band
 
-    plt = _pyplot()
-    figure, axes = plt.subplots(figsize=(8, 4.5))
+    figure, axes = _pyplot().subplots(figsize=(8, 4.5))
     for name in sorted(groups):
-        rows = curve(groups[name])
-        xs = [r["samples"] for r in rows]
-        means = [r["mean"] for r in rows]
-        widths = [r["ci95"] or 0.0 for r in rows]
-        (line,) = axes.plot(xs, means, marker="o", markersize=3, label=f"{name} (mean, 95 % CI)")
-        axes.fill_between(
-            xs,
-            [m - w for m, w in zip(means, widths)],
-            [m + w for m, w in zip(means, widths)],
-            color=line.get_color(),
-            alpha=0.2,
-            linewidth=0,
-        )
-        for seed in sorted(rows[0]["by_seed"]):
-            axes.plot(xs, [r["by_seed"][seed] for r in rows], color=line.get_color(), alpha=0.35, linewidth=0.8)
+        band(axes, curve(groups[name]), name)
     axes.set(
         xlabel="samples (environment steps)",
         ylabel="evaluation return (1000 steps)",
         title="Model-free baselines from scratch (thin: each seed)",
     )
-    axes.grid(alpha=0.3)
-    axes.legend(fontsize=8)
-    figure.tight_layout()
-    figure.savefig(out, dpi=110)
-    plt.close(figure)
+    save_figure(figure, out)
 
 
 def main(argv: list[str] | None = None) -> int:

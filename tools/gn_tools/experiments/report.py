@@ -250,6 +250,35 @@ def plot_curves(axes: Any, curve: Mapping[str, Any], label: str, style: str = "-
         axes.plot(steps, [0.02] * len(steps), "|", color=color, markersize=8, transform=axes.get_xaxis_transform())
 
 
+def task_bars(axes: Any, config: ExperimentConfig, cell: Any, ylabel: str, title: str) -> dict[str, list[float]]:
+    """Grouped bars, one group per task and one bar per model: ``cell(task, label) -> (mean or None, error)``;
+    returns each label's bar positions."""
+    labels = [m.label for m in config.models]
+    width = 0.8 / len(labels)
+    positions = {}
+    for index, label in enumerate(labels):
+        cells = [cell(t.name, label) for t in config.tasks]
+        xs = [k + (index - (len(labels) - 1) / 2) * width for k in range(len(config.tasks))]
+        means = [mean if mean is not None else math.nan for mean, _ in cells]
+        axes.bar(xs, means, width, yerr=[error for _, error in cells], capsize=3, label=label)
+        positions[label] = xs
+    axes.set_xticks(range(len(config.tasks)), [t.name.replace("_", "\n") for t in config.tasks], fontsize=8)
+    axes.axhline(0.0, color="0.3", linewidth=0.8)
+    axes.set(ylabel=ylabel, title=title)
+    return positions
+
+
+def save_figure(figure: Any, path: Path) -> None:
+    """Grid and legend on every panel, then the PNG (110 dpi), and the figure closed."""
+    for axes in figure.axes:
+        axes.grid(alpha=0.3)
+        if axes.get_legend_handles_labels()[0]:
+            axes.legend(fontsize=8)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    _pyplot().close(figure)
+
+
 def write_plots(config: ExperimentConfig, results: Mapping[str, Any], out_dir: Path) -> list[str]:
     """The experiment's PNG plot(s) in ``out_dir``; returns their file names."""
     plt = _pyplot()
@@ -269,18 +298,13 @@ def write_plots(config: ExperimentConfig, results: Mapping[str, Any], out_dir: P
         )
     elif config.kind == "zero_shot":
         figure, axes = plt.subplots(figsize=(max(6, 1.8 * len(config.tasks) + 2), 4.5))
-        labels = [m.label for m in config.models]
-        width = 0.8 / len(labels)
-        for index, label in enumerate(labels):
-            stats = [results["transfer"][t.name][label] for t in config.tasks]
-            xs = [k + (index - (len(labels) - 1) / 2) * width for k in range(len(config.tasks))]
-            means = [s["mean_return"] if s["mean_return"] is not None else math.nan for s in stats]
-            errors = [s["std_return"] or 0.0 for s in stats]
-            axes.bar(xs, means, width, yerr=errors, capsize=3, label=label)
-        axes.set_xticks(range(len(config.tasks)), [t.name.replace("_", "\n") for t in config.tasks], fontsize=8)
-        axes.axhline(0.0, color="0.3", linewidth=0.8)
-        axes.set(
-            ylabel="episode return (mean ± sd)", title=f"Zero-shot transfer of the healthy models ({config.profile})"
+        transfer = results["transfer"]
+        task_bars(
+            axes,
+            config,
+            lambda task, label: (transfer[task][label]["mean_return"], transfer[task][label]["std_return"] or 0.0),
+            "episode return (mean ± sd)",
+            f"Zero-shot transfer of the healthy models ({config.profile})",
         )
     else:
         count = len(config.tasks)
@@ -297,13 +321,7 @@ def write_plots(config: ExperimentConfig, results: Mapping[str, Any], out_dir: P
         figure.suptitle(
             "Fine-tuning the healthy model vs from scratch (dotted: retraining due; ticks: new weights)", fontsize=10
         )
-    for axes in figure.axes:
-        axes.grid(alpha=0.3)
-        if axes.get_legend_handles_labels()[0]:
-            axes.legend(fontsize=8)
-    figure.tight_layout()
-    figure.savefig(out_dir / name, dpi=110)
-    plt.close(figure)
+    save_figure(figure, out_dir / name)
     return [name]
 
 

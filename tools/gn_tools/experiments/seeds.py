@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from gn_tools.experiments.config import ExperimentConfig
-from gn_tools.experiments.report import _pyplot, config_record, format_number, json_ready
+from gn_tools.experiments.report import _pyplot, config_record, format_number, json_ready, save_figure, task_bars
 from gn_tools.experiments.schema import ExperimentError
 from gn_tools.provenance import commit, machine
 
@@ -169,7 +169,7 @@ def table_markdown(config: ExperimentConfig, aggregated: Mapping[str, Any], head
     return "\n".join(lines).rstrip() + "\n"
 
 
-def _band(axes: Any, rows: Sequence[Mapping[str, Any]], label: str, style: str = "-") -> None:
+def band(axes: Any, rows: Sequence[Mapping[str, Any]], label: str, style: str = "-") -> None:
     """Mean line, 95 % band, and every seed's own curve (thin)."""
     points = [(r["samples"], r["mean"], r["ci95"] or 0.0) for r in rows if r["mean"] is not None]
     if not points:
@@ -198,7 +198,7 @@ def write_plots(config: ExperimentConfig, aggregated: Mapping[str, Any], out: Pa
     if config.kind == "learning_curve":
         figure, axes = plt.subplots(figsize=(8, 4.5))
         for label, curve in aggregated["curves"].items():
-            _band(axes, curve["rows"], label)
+            band(axes, curve["rows"], label)
         axes.set(
             xlabel="samples (control steps)",
             ylabel="episode return",
@@ -206,19 +206,18 @@ def write_plots(config: ExperimentConfig, aggregated: Mapping[str, Any], out: Pa
         )
     elif config.kind == "zero_shot":
         figure, axes = plt.subplots(figsize=(max(6, 1.8 * len(config.tasks) + 2), 4.5))
-        labels = [m.label for m in config.models]
-        width = 0.8 / len(labels)
-        for index, label in enumerate(labels):
-            stats = [aggregated["transfer"][t.name][label] for t in config.tasks]
-            xs = [k + (index - (len(labels) - 1) / 2) * width for k in range(len(config.tasks))]
-            means = [s["mean"] if s["mean"] is not None else math.nan for s in stats]
-            bars = axes.bar(xs, means, width, yerr=[s["ci95"] or 0.0 for s in stats], capsize=3, label=label)
-            for x, s in zip(xs, stats):
-                axes.plot([x] * len(s["values"]), s["values"], ".", color="k", markersize=4)
-            del bars
-        axes.set_xticks(range(len(config.tasks)), [t.name.replace("_", "\n") for t in config.tasks], fontsize=8)
-        axes.axhline(0.0, color="0.3", linewidth=0.8)
-        axes.set(ylabel="episode return (mean, 95 % CI; dots: seeds)", title=f"Zero-shot transfer, seeds {seeds}")
+        transfer = aggregated["transfer"]
+        positions = task_bars(
+            axes,
+            config,
+            lambda task, label: (transfer[task][label]["mean"], transfer[task][label]["ci95"] or 0.0),
+            "episode return (mean, 95 % CI; dots: seeds)",
+            f"Zero-shot transfer, seeds {seeds}",
+        )
+        for label, xs in positions.items():
+            for x, task in zip(xs, config.tasks):
+                values = transfer[task.name][label]["values"]
+                axes.plot([x] * len(values), values, ".", color="k", markersize=4)
     else:
         count = len(config.tasks)
         figure, panels = plt.subplots(1, count, figsize=(7 * count, 4.5), squeeze=False)
@@ -226,15 +225,9 @@ def write_plots(config: ExperimentConfig, aggregated: Mapping[str, Any], out: Pa
             for label, entry in aggregated["curves"][task.name].items():
                 for key, style in (("fine_tuned", "-"), ("scratch", "--")):
                     if key in entry:
-                        _band(axes, entry[key]["rows"], f"{label} {key}", style)
+                        band(axes, entry[key]["rows"], f"{label} {key}", style)
             axes.set(xlabel="samples on the task", ylabel="episode return", title=f"{task.name}, seeds {seeds}")
-    for axes in figure.axes:
-        axes.grid(alpha=0.3)
-        if axes.get_legend_handles_labels()[0]:
-            axes.legend(fontsize=8)
-    figure.tight_layout()
-    figure.savefig(out / name, dpi=110)
-    plt.close(figure)
+    save_figure(figure, out / name)
     return [name]
 
 
