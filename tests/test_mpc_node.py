@@ -149,6 +149,10 @@ def test_mpc_node_on_the_online_learned_gn_runs_forward_faster_than_random(tmp_p
             "horizon": 10,
             "iterations": 2,
             "random_steps": LEARNED_RANDOM_STEPS,
+            # The paper's protocol: the lockstep simulator waits for the model trained on the random phase.
+            # Acting on at random meanwhile made the measured weights depend on the machine's load (under
+            # load the first training took 275 s and the run 130k random steps; the result flipped).
+            "wait_for_weights": True,
         },
         tmp_path / "mpc.log",
     )
