@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -87,7 +88,11 @@ def test_foxglove_decodes_the_scene_and_the_path_and_they_match_the_states(bag: 
     description = messages["/gn_sim/robot_description"][-1][1].data
     physics = Physics(description)
     model = physics.model
-    assert len(scenes) >= STEPS // 2 - 5 and len(paths) >= STEPS - 5
+    # A path follows every *planned* action: the oracle plans once the latched robot_description has reached
+    # it, which on a fast lockstep start can take a few steps of random actions (13 seen in CI).
+    planned_from = int(re.search(r"planning from global step (\d+)", (bag.parent / "gn_mpc.log").read_text()).group(1))
+    assert planned_from <= 30, planned_from
+    assert len(scenes) >= STEPS // 2 - 5 and len(paths) >= STEPS - planned_from - 5
 
     # the first scene is the whole world: a DELETEALL, then every geom (robot, floor, 120 blocks)
     first = scenes[0].markers
