@@ -11,7 +11,7 @@ from gn_model.reference import reference_graph_network
 from gn_robot.robots import base_mjcf
 from gn_robot.topology import topology_from_mjcf
 
-PRESETS = ["gn_best", "gn_fast", "paper"]
+PRESETS = ["gn_best", "gn_fast", "paper", "gn_link", "gn_mp3", "gn_decoders"]
 
 
 def _inputs(topology, batch: int, seed: int, dtype=torch.float32):
@@ -69,6 +69,7 @@ def test_predict_next_rollout_matches_reference_core(preset_name: str) -> None:
         looped = normaliser.denormalise_delta(
             reference_graph_network(model.core, features, normaliser.normalise_action(action))
         )
+        looped = model.delta_to_world(looped, model.link_rotations(state))  # identity unless link_frame
     assert torch.allclose(fast, looped, atol=1e-5, rtol=0)
 
 

@@ -74,7 +74,7 @@ def test_block_gradients_equal_the_loop_gradients() -> None:
 
 
 @pytest.mark.parametrize("robot", ["half_cheetah", "ant"])
-@pytest.mark.parametrize("preset_name", ["gn_best", "gn_fast", "paper"])
+@pytest.mark.parametrize("preset_name", ["gn_best", "gn_fast", "paper", "gn_mp3", "gn_decoders"])
 @pytest.mark.parametrize("batch", [1, 3])
 def test_graph_network_equals_the_loop_reference(robot: str, preset_name: str, batch: int) -> None:
     topology = topology_from_mjcf(base_mjcf(robot))

@@ -14,11 +14,24 @@ from dataclasses import dataclass, field
 from typing import Any
 
 ARCHITECTURES = ("gn", "mlp")
-PRESET_NAMES = ("paper", "gn_best", "gn_fast", "mlp", "mlp_tuned", "mlp_paper")
+PRESET_NAMES = (
+    "paper",
+    "gn_best",
+    "gn_fast",
+    "mlp",
+    "mlp_tuned",
+    "mlp_paper",
+    "gn_link",
+    "gn_mp3",
+    "gn_decoders",
+    "gn_rollout",
+    "mlp_link",
+)
 """The model presets of :mod:`gn_model.presets` (a test keeps the two equal)."""
 OPTIMIZERS = ("sgd", "adam")
 LOSSES = ("paper_l2", "normalised_mse")
 LR_SCHEDULES = ("constant", "cosine")
+NODE_DECODERS = ("shared", "per_node")
 
 
 @dataclass(frozen=True)
@@ -42,6 +55,12 @@ class FeatureConfig:
     """With ``normalise``: clamp the standardised inputs to [-clip, clip] (0: no clamp). Bounds
     what the network sees when a state leaves the training range, e.g. in a long open-loop
     rollout of the planner, so that its predictions cannot run away."""
+
+    link_frame: bool = False
+    """Express every node's linear and angular velocity in the link's own frame (the rotation of
+    its quaternion), and let the network predict the node's position and velocity changes in that
+    frame too; the predictions are rotated back to the world frame. The dynamics of a link do not
+    depend on its heading, and in its own frame they are the same wherever the link points."""
 
     def __post_init__(self) -> None:
         if self.global_size < 1:
@@ -67,6 +86,13 @@ class GNConfig:
     or edge, so a wide one costs little at planning time."""
     layer_norm: bool = False
     """LayerNorm on the output of every f_e, f_n, f_g."""
+    core_steps: int = 1
+    """Applications of GNB2, with shared weights, each on concat(its previous output, G) (the first on
+    concat(GNB1(G), G)): more message-passing steps, so that information crosses more of the
+    kinematic tree, at no extra parameters; 1: the paper's two blocks. > 1 needs GNB2's f_g."""
+    node_decoders: str = "shared"
+    """``shared``: one linear node head for every node (the paper); ``per_node``: a linear head per
+    node (links of different mass and shape change differently under the same message)."""
     final_global: bool = True
     """Give GNB2 its f_g too. Its output feeds nothing (the heads read nodes and edges only), so
     it never gets a gradient and is not evaluated; True keeps Algorithm 1's block as written and
@@ -76,6 +102,10 @@ class GNConfig:
         sizes = (*self.hidden, *(self.global_hidden or ()), self.edge_latent, self.node_latent, self.global_latent)
         if min(sizes) < 1:
             raise ValueError("GN layer sizes must be >= 1")
+        if self.core_steps < 1:
+            raise ValueError("core_steps must be >= 1")
+        if self.node_decoders not in NODE_DECODERS:
+            raise ValueError(f"unknown node_decoders {self.node_decoders!r}; valid: {', '.join(NODE_DECODERS)}")
 
 
 @dataclass(frozen=True)
@@ -212,8 +242,9 @@ class ModelNodeConfig:
     seed: int = 0
     """Seed of the weight initialisation, the episode split and the shuffling."""
     preset: str = ""
-    """Model preset (``paper``, ``gn_best``, ``gn_fast``, ``mlp``, ``mlp_tuned``, ``mlp_paper``); '' : the
-    architecture's default."""
+    """Model preset (``paper``, ``gn_best``, ``gn_fast``, ``mlp``, ``mlp_tuned``, ``mlp_paper``, or a
+    candidate of ``docs/results/gn_candidates``: ``gn_link``, ``gn_mp3``, ``gn_decoders``, ``gn_rollout``,
+    ``mlp_link``); '' : the architecture's default."""
     torch_threads: int = 1
     """Torch CPU threads of the training thread (the simulator and the planner need the other cores)."""
     flush_period: float = 0.5

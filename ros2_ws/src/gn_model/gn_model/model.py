@@ -4,7 +4,9 @@
 units (the :mod:`gn_robot.layout` state vector). Inside::
 
     features  = state, with node x/y made relative to the root's x/y (if configured)   [B, S]
+                and node velocities in the link's own frame (if configured)
     delta_hat = denormalise(core(normalise(features), normalise(action)))                  [B, S]
+                (rotated from the links' frames back to the world frame, if configured)
     next      = state + delta_hat, node quaternions rescaled to unit norm (if configured)
 
 The core is a :class:`gn_model.networks.GraphNetwork` (``gn``) or
@@ -26,7 +28,7 @@ from torch import nn
 from gn_model.config import ModelConfig
 from gn_model.networks import GraphNetwork, MLPDynamics
 from gn_model.normaliser import Normaliser
-from gn_robot.layout import NODE_FEATURES, QUATERNION
+from gn_robot.layout import ANGULAR_VELOCITY, LINEAR_VELOCITY, NODE_FEATURES, POSITION, QUATERNION
 from gn_robot.topology import RobotTopology
 
 
@@ -88,15 +90,50 @@ class ForwardModel(nn.Module):
         return sum(p.numel() for p in self.parameters())
 
     # --- prediction ---------------------------------------------------------------------
-    def features(self, state: torch.Tensor) -> torch.Tensor:
-        """Input features ``[B, S]`` of ``state [B, S]`` (SI units, before normalisation)."""
-        if not self.config.features.relative_positions:
+    def link_rotations(self, state: torch.Tensor) -> torch.Tensor | None:
+        """``[B, N, 3, 3]`` link-to-world rotation of every node of ``state [B, S]`` (None without
+        ``features.link_frame``)."""
+        if not self.config.features.link_frame:
+            return None
+        num_nodes = self.structure.num_nodes
+        nodes = state[:, : NODE_FEATURES * num_nodes].reshape(-1, num_nodes, NODE_FEATURES)
+        return quaternion_matrices(nodes[..., QUATERNION])
+
+    def features(self, state: torch.Tensor, rotations: torch.Tensor | None = None) -> torch.Tensor:
+        """Input features ``[B, S]`` of ``state [B, S]`` (SI units, before normalisation).
+
+        ``rotations``: :meth:`link_rotations` of ``state`` if the caller has them already."""
+        link_frame = self.config.features.link_frame
+        if not self.config.features.relative_positions and not link_frame:
             return state
         num_nodes = self.structure.num_nodes
         split = NODE_FEATURES * num_nodes
         nodes = state[:, :split].reshape(-1, num_nodes, NODE_FEATURES)
-        relative = nodes - nodes[:, :1] * self.relative_mask  # root x, y subtracted from every node's x, y
-        return torch.cat((relative.reshape(state.shape[0], split), state[:, split:]), dim=-1)
+        if self.config.features.relative_positions:
+            nodes = nodes - nodes[:, :1] * self.relative_mask  # root x, y subtracted from every node's x, y
+        if link_frame:
+            if rotations is None:
+                rotations = self.link_rotations(state)
+            nodes = rotate_node_vectors(nodes, rotations, (LINEAR_VELOCITY, ANGULAR_VELOCITY), to_link=True)
+        return torch.cat((nodes.reshape(state.shape[0], split), state[:, split:]), dim=-1)
+
+    def delta_to_model_frame(self, delta: torch.Tensor, rotations: torch.Tensor | None) -> torch.Tensor:
+        """World-frame ``delta [B, S]`` -> the frame the network predicts in (node position and
+        velocity changes in the link frames of ``rotations [B, N, 3, 3]``; identity if None)."""
+        return self._rotate_delta(delta, rotations, to_link=True)
+
+    def delta_to_world(self, delta: torch.Tensor, rotations: torch.Tensor | None) -> torch.Tensor:
+        """Inverse of :meth:`delta_to_model_frame`."""
+        return self._rotate_delta(delta, rotations, to_link=False)
+
+    def _rotate_delta(self, delta: torch.Tensor, rotations: torch.Tensor | None, to_link: bool) -> torch.Tensor:
+        if rotations is None:
+            return delta
+        num_nodes = self.structure.num_nodes
+        split = NODE_FEATURES * num_nodes
+        nodes = delta[:, :split].reshape(-1, num_nodes, NODE_FEATURES)
+        nodes = rotate_node_vectors(nodes, rotations, (POSITION, LINEAR_VELOCITY, ANGULAR_VELOCITY), to_link)
+        return torch.cat((nodes.reshape(delta.shape[0], split), delta[:, split:]), dim=-1)
 
     def set_planning_dtype(self, dtype: torch.dtype | None) -> None:
         """Evaluate the core in ``dtype`` (e.g. ``torch.bfloat16``) whenever no gradient is tracked.
@@ -121,9 +158,10 @@ class ForwardModel(nn.Module):
         return normaliser.denormalise_delta(out)
 
     def predict_delta(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """``s_{t+1} - s_t`` ``[B, S]`` (SI) for ``state [B, S]`` and ``action [B, A]``."""
+        """``s_{t+1} - s_t`` ``[B, S]`` (SI, world frame) for ``state [B, S]`` and ``action [B, A]``."""
         state, action = self._as_input(state), self._as_input(action)
-        return self._core_delta(self.features(state), action)
+        rotations = self.link_rotations(state)
+        return self.delta_to_world(self._core_delta(self.features(state, rotations), action), rotations)
 
     def predict_next(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """``s_{t+1}`` ``[B, S]`` (SI) for ``state [B, S]`` and ``action [B, A]``."""
@@ -153,7 +191,9 @@ class ForwardModel(nn.Module):
         """Fit the normaliser on transitions ``states [T, S]``, ``actions [T, A]``, ``deltas [T, S]``."""
         states = self._as_input(states)
         with torch.no_grad():
-            features = self.features(states)
+            rotations = self.link_rotations(states)
+            features = self.features(states, rotations)
+            deltas = self.delta_to_model_frame(self._as_input(deltas), rotations)
         self.normaliser.fit(features, actions, deltas)
 
     def loss(
@@ -169,7 +209,9 @@ class ForwardModel(nn.Module):
         Gaussian noise of ``input_noise`` data stds on the features when > 0) and scores the
         error of its prediction of s_{t+k+1}. ``kind``: ``paper_l2`` = 1/2 sum of squares in SI
         units (section 3.2), ``normalised_mse`` = mean over the varying dimensions of the squared
-        error in target stds. Quaternions are not renormalised inside this loss.
+        error in target stds. Quaternions are not renormalised inside this loss. With
+        ``features.link_frame`` the error is scored in the link frames of the data's state s_{t+k}
+        (at k = 0: the network's own output frame).
         """
         steps = batch.states.shape[1]
         error: torch.Tensor | None = None  # s_hat_{t+k} - s_{t+k}
@@ -177,25 +219,66 @@ class ForwardModel(nn.Module):
         weight = self.normaliser.delta_error_scale()
         informative = weight.count_nonzero().clamp_min(1)
         for step in range(steps):
-            state = batch.states[:, step] if error is None else batch.states[:, step] + error
-            features = self.features(state)
+            true_state = batch.states[:, step]
+            state = true_state if error is None else true_state + error
+            rotations = self.link_rotations(state)
+            features = self.features(state, rotations)
             if input_noise > 0 and step == 0:
                 noise = torch.randn(features.shape, generator=generator, device=features.device)
                 features = features + noise * (input_noise * self.normaliser.feature_noise_scale())
-            step_error = self._core_delta(features, batch.actions[:, step]) - batch.deltas[:, step]
+            predicted = self.delta_to_world(self._core_delta(features, batch.actions[:, step]), rotations)
+            step_error = predicted - batch.deltas[:, step]
             error = step_error if error is None else error + step_error
+            scored = error if rotations is None else self.delta_to_model_frame(error, self.link_rotations(true_state))
             if kind == "paper_l2":
-                total = total + 0.5 * error.square().sum(dim=-1).mean()
+                total = total + 0.5 * scored.square().sum(dim=-1).mean()
             elif kind == "normalised_mse":
-                total = total + (error * weight).square().sum(dim=-1).mean() / informative
+                total = total + (scored * weight).square().sum(dim=-1).mean() / informative
             else:
                 raise ValueError(f"unknown loss {kind!r}")
         return total / steps
 
-    def normalised_error(self, predicted_delta: torch.Tensor, true_delta: torch.Tensor) -> torch.Tensor:
-        """Mean squared error ``[B]`` in units of the normaliser's delta std (varying dims only)."""
+    def normalised_error(
+        self, predicted_delta: torch.Tensor, true_delta: torch.Tensor, state: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Mean squared error ``[B]`` in units of the normaliser's delta std (varying dims only).
+
+        ``state [B, S]``: the states the deltas start from; with ``features.link_frame`` the error is
+        scored in their link frames, where the normaliser's statistics were taken."""
         weight = self.normaliser.delta_error_scale()
-        return ((predicted_delta - true_delta) * weight).square().sum(dim=-1) / weight.count_nonzero().clamp_min(1)
+        error = predicted_delta - true_delta
+        if state is not None:
+            error = self.delta_to_model_frame(error, self.link_rotations(self._as_input(state)))
+        return (error * weight).square().sum(dim=-1) / weight.count_nonzero().clamp_min(1)
+
+
+def quaternion_matrices(quaternions: torch.Tensor) -> torch.Tensor:
+    """``[..., 4]`` quaternions (w, x, y, z; any norm > 0) -> ``[..., 3, 3]`` rotation matrices."""
+    unit = quaternions / quaternions.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+    w, x, y, z = unit.unbind(-1)
+    rows = (
+        (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+        (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+        (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
+    )
+    return torch.stack([torch.stack(row, dim=-1) for row in rows], dim=-2)
+
+
+def rotate_node_vectors(
+    nodes: torch.Tensor, rotations: torch.Tensor, columns: tuple[slice, ...], to_link: bool
+) -> torch.Tensor:
+    """``nodes [B, N, 13]`` with the 3-vectors at ``columns`` rotated by ``rotations [B, N, 3, 3]``
+    (link -> world), or by their transposes (world -> link) if ``to_link``; a new tensor."""
+    pieces = []
+    previous = 0
+    for column in columns:
+        pieces.append(nodes[..., previous : column.start])
+        vector = nodes[..., column].unsqueeze(-1)  # [B, N, 3, 1]
+        matrix = rotations.transpose(-1, -2) if to_link else rotations
+        pieces.append((matrix @ vector).squeeze(-1))
+        previous = column.stop
+    pieces.append(nodes[..., previous:])
+    return torch.cat(pieces, dim=-1)
 
 
 def renormalise_quaternions(state: torch.Tensor, num_nodes: int) -> torch.Tensor:

@@ -410,6 +410,10 @@ class GraphNetwork(nn.Module):
     linear layer ``[edge_latent] -> [2]`` applied to the sum of the output features of its two
     directed edges (j and J + j), so both directions contribute symmetrically. Internally the
     graphs are laid out graph-major (``[N, B, F]``), see :meth:`GNBlock.forward_node_major`.
+
+    Options beyond the paper (:class:`gn_model.config.GNConfig`): ``core_steps`` > 1 applies GNB2
+    again, with the same weights, on concat(its output, G); ``node_decoders="per_node"`` gives every
+    node its own linear head (:class:`PerNodeLinear`).
     """
 
     def __init__(
@@ -448,14 +452,19 @@ class GraphNetwork(nn.Module):
         node_size = NODE_FEATURES + node_static.shape[1]
         edge_size = EDGE_FEATURES - 1 + edge_static.shape[1]
         self.block1 = GNBlock(node_size, edge_size, features.global_size, config)
+        self.core_steps = config.core_steps
         self.block2 = GNBlock(
             config.node_latent + node_size,
             config.edge_latent + edge_size,
             config.global_latent + features.global_size,
             config,
-            with_global=config.final_global,
+            with_global=config.final_global or config.core_steps > 1,
         )
-        self.node_head = nn.Linear(config.node_latent, NODE_FEATURES)
+        self.node_head: nn.Module = (
+            PerNodeLinear(num_nodes, config.node_latent, NODE_FEATURES)
+            if config.node_decoders == "per_node"
+            else nn.Linear(config.node_latent, NODE_FEATURES)
+        )
         self.joint_head = nn.Linear(config.edge_latent, JOINT_FEATURES)
         self.to(device)
 
@@ -490,13 +499,25 @@ class GraphNetwork(nn.Module):
         nodes, joints = split_state(features, num_nodes)
         nodes = nodes.transpose(0, 1).contiguous()  # [N, B, 13]
         per_joint = torch.cat((action.unsqueeze(-1), joints), dim=-1).transpose(0, 1).contiguous()  # [J, B, 3]
-        nodes1, edges1, globals1 = self.block1.forward_pieces(self, None, nodes, None, per_joint, None)
-        assert globals1 is not None
-        nodes2, edges2, _ = self.block2.forward_pieces(self, nodes1, nodes, edges1, per_joint, globals1, False)
+        nodes2, edges2, globals2 = self.block1.forward_pieces(self, None, nodes, None, per_joint, None)
+        for step in range(self.core_steps):  # GNB2 with shared weights; its f_g only feeds a next step
+            assert globals2 is not None
+            last = step == self.core_steps - 1
+            nodes2, edges2, globals2 = self.block2.forward_pieces(
+                self, nodes2, nodes, edges2, per_joint, globals2, not last
+            )
         num_joints = self.structure.num_joints
-        weight, constant = nodes2.through(self.node_head.weight)
-        bias = self.node_head.bias if constant is None else self.node_head.bias + constant
-        node_deltas = functional.linear(nodes2.hidden, weight, bias).transpose(0, 1)  # [B, N, 13]
+        if isinstance(self.node_head, PerNodeLinear):
+            head = self.node_head
+            if nodes2.weight is None:
+                weight, bias = head.weight, head.bias
+            else:  # [N, 13, Ln] @ [Ln, K] and the last layer's bias through each node's head
+                weight, bias = head.weight @ nodes2.weight, head.bias + head.weight @ nodes2.bias
+            node_deltas = torch.baddbmm(bias.unsqueeze(1), nodes2.hidden, weight.transpose(1, 2)).transpose(0, 1)
+        else:
+            weight, constant = nodes2.through(self.node_head.weight)
+            bias = self.node_head.bias if constant is None else self.node_head.bias + constant
+            node_deltas = functional.linear(nodes2.hidden, weight, bias).transpose(0, 1)  # [B, N, 13]
         weight, constant = edges2.through(self.joint_head.weight)
         bias = self.joint_head.bias if constant is None else self.joint_head.bias + 2 * constant
         pairs = edges2.hidden[:num_joints] + edges2.hidden[num_joints:]
@@ -509,6 +530,20 @@ class GraphNetwork(nn.Module):
         node_deltas = self.node_head(nodes).transpose(0, 1)  # [B, N, 13]
         joint_deltas = self.joint_head(edges[:num_joints] + edges[num_joints:]).transpose(0, 1)  # [B, J, 2]
         return deltas_to_state_delta(node_deltas, joint_deltas)
+
+
+class PerNodeLinear(nn.Module):
+    """A linear map per node: ``x [N, B, in] -> [N, B, out]``, node i by ``weight[i] [out, in]``."""
+
+    def __init__(self, num_nodes: int, in_size: int, out_size: int) -> None:
+        super().__init__()
+        # nn.Linear's initialisation, per node
+        bound = 1.0 / in_size**0.5
+        self.weight = nn.Parameter(torch.empty(num_nodes, out_size, in_size).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.empty(num_nodes, out_size).uniform_(-bound, bound))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.baddbmm(self.bias.unsqueeze(1), x, self.weight.transpose(1, 2))
 
 
 class MLPDynamics(nn.Module):

@@ -45,6 +45,21 @@ mlp_tuned  mlp   The same MLP trained with what helped the GN (cosine schedule, 
 mlp_paper  mlp   The mlp preset on the absolute state (world x/y), as the paper's baseline would see it.
 =========  ====  =====================================================================================
 
+Candidates for a GN that beats ``mlp_tuned`` (each one change to ``gn_best``; measured with
+``scripts/bench_model --seeds``, see ``docs/results/gn_candidates``):
+
+============  ====  ===================================================================================
+gn_link       gn    node velocities, and the predicted node position / velocity changes, in each link's
+                    own frame (``FeatureConfig.link_frame``), rotated back to the world frame.
+gn_mp3        gn    GNB2 applied 3 times with shared weights (``GNConfig.core_steps``): 4 message-
+                    passing steps instead of 2, the same parameters plus GNB2's f_g.
+gn_decoders   gn    a linear node head per link (``GNConfig.node_decoders="per_node"``).
+gn_rollout    gn    a 3-step open-loop loss (``TrainConfig.rollout_steps``), 10 epochs (about the
+                    gradient computations of gn_best's 30 one-step epochs).
+mlp_link      mlp   mlp_tuned on the link-frame features and targets of gn_link (the same treatment
+                    for both architectures).
+============  ====  ===================================================================================
+
 The default preset of an architecture (:data:`DEFAULT_PRESETS`) is ``gn_best`` for ``gn`` and
 ``mlp`` for ``mlp`` (``gn_fast`` is chosen by name). ``finetune`` is what the benchmark uses to
 adapt a trained model to a fault.
@@ -164,6 +179,53 @@ PRESETS: dict[str, Preset] = {
         "the mlp preset on the absolute state (world x/y), as the paper's baseline would see it",
     ),
 }
+
+_MLP_TUNED = PRESETS["mlp_tuned"]
+PRESETS.update(
+    {
+        "gn_link": _preset(
+            "gn_link",
+            dataclasses.replace(
+                _GN_BEST_MODEL, features=dataclasses.replace(_GN_BEST_MODEL.features, link_frame=True)
+            ),
+            _GN_BEST_TRAIN,
+            _GN_BEST_FINETUNE,
+            "candidate: gn_best with velocities and predicted changes in each link's own frame",
+        ),
+        "gn_mp3": _preset(
+            "gn_mp3",
+            dataclasses.replace(_GN_BEST_MODEL, gn=dataclasses.replace(_GN_BEST_MODEL.gn, core_steps=3)),
+            _GN_BEST_TRAIN,
+            _GN_BEST_FINETUNE,
+            "candidate: gn_best with GNB2 applied 3 times (shared weights): 4 message-passing steps",
+        ),
+        "gn_decoders": _preset(
+            "gn_decoders",
+            dataclasses.replace(
+                _GN_BEST_MODEL, gn=dataclasses.replace(_GN_BEST_MODEL.gn, node_decoders="per_node")
+            ),
+            _GN_BEST_TRAIN,
+            _GN_BEST_FINETUNE,
+            "candidate: gn_best with a linear node head per link",
+        ),
+        "gn_rollout": _preset(
+            "gn_rollout",
+            _GN_BEST_MODEL,
+            dataclasses.replace(_GN_BEST_TRAIN, rollout_steps=3, epochs=10),
+            dataclasses.replace(_GN_BEST_FINETUNE, rollout_steps=3, epochs=7),
+            "candidate: gn_best trained on a 3-step open-loop loss, 10 epochs",
+        ),
+        "mlp_link": _preset(
+            "mlp_link",
+            dataclasses.replace(
+                _MLP_TUNED.model, features=dataclasses.replace(_MLP_TUNED.model.features, link_frame=True)
+            ),
+            _MLP_TUNED.train,
+            _MLP_TUNED.finetune,
+            "candidate: mlp_tuned on the link-frame features and targets of gn_link",
+        ),
+    }
+)
 
 DEFAULT_PRESETS = {"gn": "gn_best", "mlp": "mlp"}
 """Preset used when only the architecture is given."""

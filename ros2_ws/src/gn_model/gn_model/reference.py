@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 
 from gn_model.graph import Graphs
-from gn_model.networks import GNBlock, GraphNetwork
+from gn_model.networks import GNBlock, GraphNetwork, PerNodeLinear
 
 
 def reference_gn_block(block: GNBlock, graph: Graphs) -> Graphs:
@@ -58,10 +58,26 @@ def reference_graph_network(network: GraphNetwork, features: torch.Tensor, actio
         graph.receivers,
     )
     out = reference_gn_block(network.block2, skip)
+    for _ in range(network.core_steps - 1):  # the same GNB2 again on concat(its output, G)
+        skip = Graphs(
+            torch.cat((out.nodes, graph.nodes), dim=-1),
+            torch.cat((out.edges, graph.edges), dim=-1),
+            torch.cat((out.globals_, graph.globals_), dim=-1),
+            graph.senders,
+            graph.receivers,
+        )
+        out = reference_gn_block(network.block2, skip)
     num_joints = network.structure.num_joints
+    head = network.node_head
+
+    def node_delta(latent: torch.Tensor, node: int) -> torch.Tensor:
+        if isinstance(head, PerNodeLinear):
+            return head.weight[node] @ latent + head.bias[node]
+        return head(latent)
+
     rows = []
     for b in range(features.shape[0]):
-        node_part = [network.node_head(out.nodes[b, i]) for i in range(out.nodes.shape[1])]
+        node_part = [node_delta(out.nodes[b, i], i) for i in range(out.nodes.shape[1])]
         joint_part = [network.joint_head(out.edges[b, j] + out.edges[b, num_joints + j]) for j in range(num_joints)]
         rows.append(torch.cat(node_part + joint_part))
     return torch.stack(rows)

@@ -356,7 +356,7 @@ class Trainer:
         for first in range(0, len(states), EVAL_BATCH):
             rows = slice(first, first + EVAL_BATCH)
             predicted = self.model.predict_delta(states[rows], actions[rows])
-            total += float(self.model.normalised_error(predicted, deltas[rows]).sum())
+            total += float(self.model.normalised_error(predicted, deltas[rows], states[rows]).sum())
         return total / len(states)
 
 
