@@ -63,3 +63,18 @@ def test_command_line_tuples_get_their_types() -> None:
     config = parse_args(["--quality-horizons", "5,10", "--quality-budgets", "100", "--checkpoints", "a.pt,b.pt"])
     assert config.quality_horizons == (5, 10) and config.quality_budgets == (100,)
     assert config.checkpoints == ("a.pt", "b.pt")
+
+
+def test_any_preset_can_be_timed_and_a_bad_one_is_refused(capsys: pytest.CaptureFixture[str]) -> None:
+    from gn_tools.bench.planning import parse_args
+
+    config = BenchConfig(
+        planners=("random_shooting",), models=("preset:gn_mp3", "mlp"), candidates=4, horizon=2, repeats=1,
+        sweep_candidates=(), sweep_horizons=(), profile=False, quality_steps=0, threads=1, output="",
+    )
+    results = run(config)
+    assert "preset:gn_mp3" in format_report(results)
+    assert parse_args(["--models", "preset:gn_link,mlp"]).models == ("preset:gn_link", "mlp")
+    with pytest.raises(SystemExit):
+        parse_args(["--models", "preset:no_such_preset"])
+    assert "no_such_preset" in capsys.readouterr().err

@@ -56,6 +56,8 @@ gn_mp3        gn    GNB2 applied 3 times with shared weights (``GNConfig.core_st
 gn_decoders   gn    a linear node head per link (``GNConfig.node_decoders="per_node"``).
 gn_rollout    gn    a 3-step open-loop loss (``TrainConfig.rollout_steps``), 10 epochs (about the
                     gradient computations of gn_best's 30 one-step epochs).
+gn_mp3_decoders gn  gn_mp3 and gn_decoders together.
+gn_fast_mp3   gn    gn_fast with GNB2 applied 3 times (shared weights).
 mlp_link      mlp   mlp_tuned on the link-frame features and targets of gn_link (the same treatment
                     for both architectures).
 ============  ====  ===================================================================================
@@ -185,9 +187,7 @@ PRESETS.update(
     {
         "gn_link": _preset(
             "gn_link",
-            dataclasses.replace(
-                _GN_BEST_MODEL, features=dataclasses.replace(_GN_BEST_MODEL.features, link_frame=True)
-            ),
+            dataclasses.replace(_GN_BEST_MODEL, features=dataclasses.replace(_GN_BEST_MODEL.features, link_frame=True)),
             _GN_BEST_TRAIN,
             _GN_BEST_FINETUNE,
             "candidate: gn_best with velocities and predicted changes in each link's own frame",
@@ -201,9 +201,7 @@ PRESETS.update(
         ),
         "gn_decoders": _preset(
             "gn_decoders",
-            dataclasses.replace(
-                _GN_BEST_MODEL, gn=dataclasses.replace(_GN_BEST_MODEL.gn, node_decoders="per_node")
-            ),
+            dataclasses.replace(_GN_BEST_MODEL, gn=dataclasses.replace(_GN_BEST_MODEL.gn, node_decoders="per_node")),
             _GN_BEST_TRAIN,
             _GN_BEST_FINETUNE,
             "candidate: gn_best with a linear node head per link",
@@ -214,6 +212,24 @@ PRESETS.update(
             dataclasses.replace(_GN_BEST_TRAIN, rollout_steps=3, epochs=10),
             dataclasses.replace(_GN_BEST_FINETUNE, rollout_steps=3, epochs=7),
             "candidate: gn_best trained on a 3-step open-loop loss, 10 epochs",
+        ),
+        "gn_mp3_decoders": _preset(
+            "gn_mp3_decoders",
+            dataclasses.replace(
+                _GN_BEST_MODEL, gn=dataclasses.replace(_GN_BEST_MODEL.gn, core_steps=3, node_decoders="per_node")
+            ),
+            _GN_BEST_TRAIN,
+            _GN_BEST_FINETUNE,
+            "candidate: gn_mp3 and gn_decoders together",
+        ),
+        "gn_fast_mp3": _preset(
+            "gn_fast_mp3",
+            dataclasses.replace(
+                PRESETS["gn_fast"].model, gn=dataclasses.replace(PRESETS["gn_fast"].model.gn, core_steps=3)
+            ),
+            PRESETS["gn_fast"].train,
+            PRESETS["gn_fast"].finetune,
+            "candidate: gn_fast with GNB2 applied 3 times (shared weights)",
         ),
         "mlp_link": _preset(
             "mlp_link",

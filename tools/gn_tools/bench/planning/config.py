@@ -9,6 +9,8 @@ PLANNERS = ("random_shooting", "cem", "mppi")
 (``parse_args`` checks every name against gn_mpc's)."""
 LEARNED_MODELS = ("gn", "gn_fast", "gn128", "mlp")
 MODELS = (*LEARNED_MODELS, "oracle")
+PRESET_PREFIX = "preset:"
+"""``preset:NAME`` is also a learned model: gn_model's preset NAME (e.g. a candidate of issue 14)."""
 
 
 @dataclass(frozen=True)

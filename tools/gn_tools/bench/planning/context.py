@@ -17,19 +17,24 @@ from gn_robot.reward import TaskReward
 from gn_robot.topology import RobotTopology
 from gn_sim.config import SimConfig
 from gn_sim.simulator import Simulator
-from gn_tools.bench.planning.config import LEARNED_MODELS, BenchConfig
+from gn_tools.bench.planning.config import LEARNED_MODELS, PRESET_PREFIX, BenchConfig
 
 
 def learned_model(
     name: str, topology: RobotTopology, seed: int = 0, device: torch.device | str = "cpu"
 ) -> torch.nn.Module:
     """``gn`` (gn_model's best GN preset), ``gn_fast`` (its smaller planning preset), ``gn128`` (the naive baseline
-    GN) or ``mlp``, untrained, eval mode."""
+    GN), ``mlp`` or ``preset:NAME`` (any gn_model preset, e.g. a candidate), untrained, eval mode."""
     from gn_model.config import GNConfig
     from gn_model.model import ForwardModel
     from gn_model.presets import build_model, resolve_preset
 
-    if name == "gn":
+    if name.startswith(PRESET_PREFIX):
+        from gn_model.presets import preset
+
+        chosen = name.removeprefix(PRESET_PREFIX)
+        model = build_model(preset(chosen).model.architecture, chosen, topology, device=device, seed=seed)
+    elif name == "gn":
         model = build_model("gn", None, topology, device=device, seed=seed)
     elif name == "gn_fast":
         model = build_model("gn", "gn_fast", topology, device=device, seed=seed)
@@ -68,7 +73,7 @@ class PlanningBench:
         self.notes: list[str] = []
         try:
             wanted = {*config.models, *config.sweep_models, *(("gn",) if config.profile else ())}
-            for name in LEARNED_MODELS:
+            for name in [*LEARNED_MODELS, *sorted(n for n in wanted if n.startswith(PRESET_PREFIX))]:
                 if name in wanted:  # only what a section uses
                     self.models[name] = learned_model(name, self.sim.topology, seed=config.seed, device=self.device)
         except ImportError as error:  # gn_model not importable: learned models are skipped

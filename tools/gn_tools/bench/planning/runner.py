@@ -13,7 +13,7 @@ import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
-from gn_tools.bench.planning.config import MODELS, BenchConfig
+from gn_tools.bench.planning.config import MODELS, PRESET_PREFIX, BenchConfig
 from gn_tools.bench.planning.report import format_report, plot_quality
 from gn_tools.cli import add_config_flags, config_from_flags
 from gn_tools.jsonio import write_json
@@ -101,9 +101,14 @@ def parse_args(argv: list[str] | None = None) -> BenchConfig:
     for name in config.planners:
         if name not in PLANNERS:
             parser.error(f"unknown planner {name!r}; valid: {', '.join(PLANNERS)}")
+    from gn_model.presets import PRESETS
+
     for name in config.models + config.sweep_models:
-        if name not in MODELS:
-            parser.error(f"unknown model {name!r}; valid: {', '.join(MODELS)}")
+        if name.startswith(PRESET_PREFIX):
+            if name.removeprefix(PRESET_PREFIX) not in PRESETS:
+                parser.error(f"unknown preset in {name!r}; valid presets: {', '.join(PRESETS)}")
+        elif name not in MODELS:
+            parser.error(f"unknown model {name!r}; valid: {', '.join(MODELS)} or {PRESET_PREFIX}PRESET")
     return config
 
 
