@@ -60,3 +60,34 @@ def test_seeds_make_one_resumable_report_and_a_mean_sd_table(tmp_path, capsys) -
     assert main(arguments) == 0 and out.read_text() == before
     assert "already in" in capsys.readouterr().out
     assert main([*arguments[:-4], "--horizon", "6", "--out", str(out), "--seeds", "4"]) == 2
+
+
+def test_table_merges_reports_of_other_presets_and_compares_paired(tmp_path, capsys) -> None:
+    common = [
+        "--train-transitions", "300", "--test-transitions", "200", "--finetune-transitions", "200",
+        "--episode-steps", "100", "--epochs", "1", "--finetune-epochs", "1", "--horizon", "5",
+        "--faults", "cripple", "--no-bfloat16", "--seeds", "4,5",
+    ]  # fmt: skip
+    first, second, other = tmp_path / "a.json", tmp_path / "b.json", tmp_path / "c.json"
+    assert main([*common, "--presets", "mlp", "--out", str(first)]) == 0
+    assert main([*common, "--presets", "gn_fast", "--out", str(second)]) == 0
+    capsys.readouterr()
+    assert main(["--table", f"{first},{second}", "--versus", "mlp"]) == 0
+    printed = capsys.readouterr().out
+    assert "| gn_fast |" in printed and "| mlp |" in printed and "relative to mlp" in printed
+    a, b = json.loads(first.read_text())["seeds"], json.loads(second.read_text())["seeds"]
+    changes = [
+        100 * (b[s]["results"]["gn_fast"]["zero_shot"]["healthy"]["5_step"]["norm"]
+               / a[s]["results"]["mlp"]["zero_shot"]["healthy"]["5_step"]["norm"] - 1)
+        for s in ("4", "5")
+    ]  # fmt: skip
+    wins = sum(change < 0 for change in changes)
+    assert f"{np.mean(changes):+.0f} %" in printed.split("| gn_fast |")[-1].split("|")[0] and f" {wins}/2" in printed
+    # other data settings are refused, and so is an unknown reference
+    assert main([*common[:-3], "--horizon", "6", "--no-bfloat16", "--seeds", "4", "--presets", "mlp", "--out",
+                 str(other)]) == 0  # fmt: skip
+    capsys.readouterr()
+    assert main(["--table", f"{first},{other}"]) == 2
+    assert "seed 4: other settings" in capsys.readouterr().err  # the seed both have, another horizon
+    assert main(["--table", f"{first},{second}", "--versus", "mlp_tuned"]) == 2
+    assert "reference preset 'mlp_tuned'" in capsys.readouterr().err

@@ -413,6 +413,79 @@ def seeds_table(reports: dict[str, dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def merge_seed_reports(paths: list[str]) -> dict[str, dict]:
+    """The seeds every ``--seeds`` report of ``paths`` holds, ``{seed: report}``, each with the presets of
+    all files (the first file's entry where two have the same preset). The files must differ in their
+    presets only: the same robot, data sizes, policy, horizon, faults ... (ValueError otherwise)."""
+    import json
+
+    loaded = []
+    for path in paths:
+        with open(path) as report_file:
+            loaded.append((path, json.load(report_file)["seeds"]))
+    common = [seed for seed in loaded[0][1] if all(seed in seeds for _, seeds in loaded)]
+    if not common:
+        raise ValueError(f"no seed is in every one of {', '.join(paths)}")
+
+    def data_settings(report: dict) -> dict:
+        return {k: v for k, v in report["settings"].items() if k not in ("seed", "presets")}
+
+    merged: dict[str, dict] = {}
+    for seed in common:
+        first = copy.deepcopy(loaded[0][1][seed])
+        for path, seeds in loaded[1:]:
+            if data_settings(seeds[seed]) != data_settings(first):
+                raise ValueError(f"{path} seed {seed}: other settings than {paths[0]} (only the presets may differ)")
+            for name, entry in seeds[seed]["results"].items():
+                first["results"].setdefault(name, entry)
+        merged[seed] = first
+    return merged
+
+
+def paired_table(reports: dict[str, dict], reference: str) -> str:
+    """Markdown: every preset against ``reference`` on the same seeds' data (a paired comparison): the
+    relative change of its normalised error, ``100 (preset - reference) / reference`` %, mean over seeds
+    with its 95 % t interval, and in how many seeds the preset had the lower error."""
+    from gn_tools.experiments.seeds import mean_interval
+
+    first = next(iter(reports.values()))
+    if reference not in first["results"]:
+        raise ValueError(f"reference preset {reference!r} is not in the reports ({', '.join(first['results'])})")
+    horizon, faults = first["settings"]["horizon"], first["settings"]["faults"]
+    columns = [("healthy", "zero_shot", "healthy")]
+    for fault in faults:
+        columns += [(f"{fault} 0-shot", "zero_shot", fault), (f"{fault} tuned", "fine_tuned", fault)]
+    names = [n for n in first["results"] if n not in ("zero_change", reference)]
+    lines = [
+        f"Error relative to {reference} on the same data, mean over seeds {', '.join(reports)} [95 % t interval], "
+        f"and seeds with a lower error than {reference} (each cell: 1-step; {horizon}-step)",
+        "",
+        "| preset | " + " | ".join(title for title, _, _ in columns) + " |",
+        "|---|" + "---|" * len(columns),
+    ]
+    for name in names:
+        cells = []
+        for _, kind, test in columns:
+            parts = []
+            for metric in ("one_step", f"{horizon}_step"):
+                changes = []
+                for report in reports.values():
+                    ours = report["results"][name][kind][test][metric]["norm"]
+                    theirs = report["results"][reference][kind][test][metric]["norm"]
+                    changes.append(100.0 * (ours - theirs) / theirs)
+                stats = mean_interval(changes)
+                wins = sum(change < 0 for change in changes)
+                interval = (
+                    f" [{stats['mean'] - stats['ci95']:+.0f}, {stats['mean'] + stats['ci95']:+.0f}]"
+                    if stats["ci95"] is not None
+                    else ""
+                )
+                parts.append(f"{stats['mean']:+.0f} %{interval} {wins}/{len(changes)}")
+            cells.append("; ".join(parts))
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="bench_model", description=__doc__.split("\n\n")[0])
     defaults = BenchmarkConfig()
@@ -441,7 +514,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--out", default=None, help="JSON report path (default: runs/bench_model-<robot>-<time>.json in the repo)"
     )
+    parser.add_argument(
+        "--table",
+        help="comma list of --seeds reports (same data settings, other presets): print their merged mean ± sd "
+        "table and the paired comparison with --versus; runs nothing",
+    )
+    parser.add_argument("--versus", default="mlp_tuned", help="the reference preset of --table's paired comparison")
     args = parser.parse_args(argv)
+    if args.table:
+        try:
+            merged = merge_seed_reports([path for path in args.table.split(",") if path])
+            print(seeds_table(merged))
+            print(paired_table(merged, args.versus))
+        except (OSError, ValueError, KeyError) as error:
+            print(f"[bench] ERROR: --table: {error}", file=sys.stderr)
+            return 2
+        return 0
     from gn_model.presets import preset
     from gn_tools.collect import POLICIES
 
