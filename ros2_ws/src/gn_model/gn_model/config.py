@@ -27,6 +27,7 @@ PRESET_NAMES = (
     "gn_rollout",
     "gn_mp3_decoders",
     "gn_fast_mp3",
+    "gn_fast_decoders",
     "mlp_link",
 )
 """The model presets of :mod:`gn_model.presets` (a test keeps the two equal)."""
@@ -246,7 +247,7 @@ class ModelNodeConfig:
     preset: str = ""
     """Model preset (``paper``, ``gn_best``, ``gn_fast``, ``mlp``, ``mlp_tuned``, ``mlp_paper``, or a
     candidate of ``docs/results/gn_candidates``: ``gn_link``, ``gn_mp3``, ``gn_decoders``, ``gn_rollout``,
-    ``gn_mp3_decoders``, ``gn_fast_mp3``, ``mlp_link``); '' : the architecture's default."""
+    ``gn_mp3_decoders``, ``gn_fast_mp3``, ``gn_fast_decoders``, ``mlp_link``); '' : the architecture's default."""
     torch_threads: int = 1
     """Torch CPU threads of the training thread (the simulator and the planner need the other cores)."""
     flush_period: float = 0.5

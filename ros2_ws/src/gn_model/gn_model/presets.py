@@ -58,6 +58,7 @@ gn_rollout    gn    a 3-step open-loop loss (``TrainConfig.rollout_steps``), 10 
                     gradient computations of gn_best's 30 one-step epochs).
 gn_mp3_decoders gn  gn_mp3 and gn_decoders together.
 gn_fast_mp3   gn    gn_fast with GNB2 applied 3 times (shared weights).
+gn_fast_decoders gn gn_fast with a linear node head per link (what the heads cost is negligible).
 mlp_link      mlp   mlp_tuned on the link-frame features and targets of gn_link (the same treatment
                     for both architectures).
 ============  ====  ===================================================================================
@@ -230,6 +231,16 @@ PRESETS.update(
             PRESETS["gn_fast"].train,
             PRESETS["gn_fast"].finetune,
             "candidate: gn_fast with GNB2 applied 3 times (shared weights)",
+        ),
+        "gn_fast_decoders": _preset(
+            "gn_fast_decoders",
+            dataclasses.replace(
+                PRESETS["gn_fast"].model,
+                gn=dataclasses.replace(PRESETS["gn_fast"].model.gn, node_decoders="per_node"),
+            ),
+            PRESETS["gn_fast"].train,
+            PRESETS["gn_fast"].finetune,
+            "candidate: gn_fast with a linear node head per link (no extra planning cost)",
         ),
         "mlp_link": _preset(
             "mlp_link",
