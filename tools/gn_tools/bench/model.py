@@ -3,6 +3,8 @@
 Collects transitions with :func:`gn_tools.collect.collect_transitions` (the simulator core under random
 actions and/or a crude scripted gait), trains every preset on the same healthy data, and measures:
 
+* (``NAME*E``: an ensemble of E independently seeded members of preset NAME, predicting their mean;
+  member 0 is the single model of the same seed)
 * parameters, training throughput (training windows per second of gradient steps, i.e.
   transitions/s for one-step presets), inference time of ``predict_next`` on 1000 graphs;
 * one-step and H-step open-loop errors on held-out healthy episodes, zero-shot on a crippled
@@ -174,6 +176,7 @@ def run_benchmark(config: BenchmarkConfig, log: Callable[[str], None] = print) -
     """Run everything; returns the JSON-ready results."""
     import torch
 
+    from gn_model.ensemble import EnsembleModel, member_seed
     from gn_model.presets import build_model, preset
     from gn_model.training import Trainer
     from gn_robot.topology import robot_topology
@@ -210,15 +213,29 @@ def run_benchmark(config: BenchmarkConfig, log: Callable[[str], None] = print) -
     results: dict[str, dict] = {"zero_change": {name: evaluate(None, data, scales) for name, data in tests.items()}}
 
     for name in config.presets:
-        chosen = preset(name)
+        preset_name, size = parse_preset_spec(name)
+        chosen = preset(preset_name)
         train_config = (
             chosen.train if config.epochs is None else dataclasses.replace(chosen.train, epochs=config.epochs)
         )
-        train_config = dataclasses.replace(train_config, seed=seed)
-        model = build_model(chosen.model.architecture, name, robot_topology(robot), config.device, seed=seed)
-        log(f"[bench] training {name}: {model.num_parameters():,} parameters, {train_config.epochs} epochs")
-        tracker.advance(0, phase=f"training {name}", detail="")
-        outcome = Trainer(model, train_config).fit(train, progress=_progress_logger(log, name, tracker))
+        members = []
+        outcomes = []
+        for member in range(size):
+            member_train = dataclasses.replace(train_config, seed=member_seed(seed, member))
+            one = build_model(
+                chosen.model.architecture,
+                preset_name,
+                robot_topology(robot),
+                config.device,
+                seed=member_seed(seed, member),
+            )
+            what = f"{name} member {member + 1}/{size}" if size > 1 else name
+            log(f"[bench] training {what}: {one.num_parameters():,} parameters, {member_train.epochs} epochs")
+            tracker.advance(0, phase=f"training {what}", detail="")
+            outcomes.append(Trainer(one, member_train).fit(train, progress=_progress_logger(log, name, tracker)))
+            members.append(one)
+        model = members[0] if size == 1 else EnsembleModel(members)
+        outcome = _summed(outcomes)
         tracker.advance(0, phase=f"evaluating {name}", detail="")
         entry: dict = {
             "description": chosen.description,
@@ -249,9 +266,13 @@ def run_benchmark(config: BenchmarkConfig, log: Callable[[str], None] = print) -
                 if config.finetune_epochs is None
                 else dataclasses.replace(chosen.finetune, epochs=config.finetune_epochs)
             )
-            tune_outcome = Trainer(tuned, dataclasses.replace(tune_config, seed=seed)).fit(data, fit_normaliser=False)
+            tuned_members = [tuned] if size == 1 else list(tuned.members)
+            tune_seconds = 0.0
+            for member, one in enumerate(tuned_members):
+                member_tune = dataclasses.replace(tune_config, seed=member_seed(seed, member))
+                tune_seconds += Trainer(one, member_tune).fit(data, fit_normaliser=False).seconds
             entry["fine_tuned"][fault] = evaluate(tuned, tests[fault], scales)
-            entry["fine_tuned"][fault]["seconds"] = tune_outcome.seconds
+            entry["fine_tuned"][fault]["seconds"] = tune_seconds
         results[name] = entry
         tracker.advance(1)
         log(
@@ -274,6 +295,46 @@ def run_benchmark(config: BenchmarkConfig, log: Callable[[str], None] = print) -
         "seconds": time.perf_counter() - started,
         "results": results,
     }
+
+
+def parse_preset_spec(spec: str) -> tuple[str, int]:
+    """``NAME`` -> (NAME, 1); ``NAME*E`` -> (NAME, E): an ensemble of E members of preset NAME
+    (:class:`gn_model.ensemble.EnsembleModel`). ValueError for a bad count or an unknown preset."""
+    from gn_model.presets import preset
+
+    name, star, count = spec.partition("*")
+    size = 1
+    if star:
+        if not count.isdigit() or int(count) < 1:
+            raise ValueError(f"{spec!r}: an ensemble is PRESET*E with E >= 1")
+        size = int(count)
+    preset(name)  # ValueError naming the valid presets
+    return name, size
+
+
+def _summed(outcomes: list) -> TrainSummary:
+    """One preset's training summary: the members' seconds added, their throughput and losses averaged."""
+    count = len(outcomes)
+    return TrainSummary(
+        seconds=sum(o.seconds for o in outcomes),
+        epochs=outcomes[0].epochs,
+        transitions_per_second=sum(o.transitions_per_second for o in outcomes) / count,
+        train_loss=sum(o.train_loss for o in outcomes) / count,
+        validation_loss=sum(o.validation_loss for o in outcomes) / count,
+        validation_mse=sum(o.validation_mse for o in outcomes) / count,
+    )
+
+
+@dataclass(frozen=True)
+class TrainSummary:
+    """What the report keeps of a preset's training (of all members for an ensemble)."""
+
+    seconds: float
+    epochs: int
+    transitions_per_second: float
+    train_loss: float
+    validation_loss: float
+    validation_mse: float
 
 
 def _progress_logger(
@@ -491,7 +552,10 @@ def main(argv: list[str] | None = None) -> int:
     defaults = BenchmarkConfig()
     parser.add_argument("--robot", default=defaults.robot, choices=("half_cheetah", "ant"))
     parser.add_argument(
-        "--presets", default=",".join(defaults.presets), help="comma list of gn_model presets (gn_model/presets.py)"
+        "--presets",
+        default=",".join(defaults.presets),
+        help="comma list of gn_model presets (gn_model/presets.py); NAME*E: an ensemble of E members of NAME, "
+        "each trained and fine-tuned on its own, predicting their mean (gn_model/ensemble.py)",
     )
     parser.add_argument("--train-transitions", type=int, default=defaults.train_transitions)
     parser.add_argument("--test-transitions", type=int, default=defaults.test_transitions)
@@ -530,14 +594,16 @@ def main(argv: list[str] | None = None) -> int:
             print(f"[bench] ERROR: --table: {error}", file=sys.stderr)
             return 2
         return 0
-    from gn_model.presets import preset
     from gn_tools.collect import POLICIES
 
     if args.policy not in POLICIES:
         parser.error(f"unknown policy {args.policy!r}; valid: {', '.join(POLICIES)}")
     presets = tuple(p for p in args.presets.split(",") if p)
     for name in presets:
-        preset(name)  # ValueError with the valid names
+        try:
+            parse_preset_spec(name)
+        except ValueError as error:
+            parser.error(str(error))
     faults = tuple(f for f in args.faults.split(",") if f)
     unknown = set(faults) - {"cripple", "blocks"}
     if unknown:

@@ -1,7 +1,7 @@
 """gn_model: learned forward models of the robot (graph network and MLP), trained online.
 
 Core modules (no rclpy): :mod:`gn_model.config`, :mod:`gn_model.graph`, :mod:`gn_model.networks`,
-:mod:`gn_model.reference`, :mod:`gn_model.normaliser`, :mod:`gn_model.model`,
+:mod:`gn_model.reference`, :mod:`gn_model.normaliser`, :mod:`gn_model.model`, :mod:`gn_model.ensemble`,
 :mod:`gn_model.presets`, :mod:`gn_model.training`, :mod:`gn_model.serialisation`,
 :mod:`gn_model.buffer`. The ROS node lives in :mod:`gn_model.node`.
 
@@ -18,6 +18,7 @@ CORE_MODULES = (
     "gn_model.reference",
     "gn_model.normaliser",
     "gn_model.model",
+    "gn_model.ensemble",
     "gn_model.presets",
     "gn_model.training",
     "gn_model.serialisation",
