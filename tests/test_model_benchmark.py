@@ -74,15 +74,15 @@ def test_table_merges_reports_of_other_presets_and_compares_paired(tmp_path, cap
     capsys.readouterr()
     assert main(["--table", f"{first},{second}", "--versus", "mlp"]) == 0
     printed = capsys.readouterr().out
-    assert "| gn_fast |" in printed and "| mlp |" in printed and "relative to mlp" in printed
+    assert "| gn_fast |" in printed and "| mlp |" in printed and "relative to mlp on the same data" in printed
     a, b = json.loads(first.read_text())["seeds"], json.loads(second.read_text())["seeds"]
-    changes = [
-        100 * (b[s]["results"]["gn_fast"]["zero_shot"]["healthy"]["5_step"]["norm"]
-               / a[s]["results"]["mlp"]["zero_shot"]["healthy"]["5_step"]["norm"] - 1)
+    log_ratios = [
+        np.log(b[s]["results"]["gn_fast"]["zero_shot"]["healthy"]["5_step"]["norm"]
+               / a[s]["results"]["mlp"]["zero_shot"]["healthy"]["5_step"]["norm"])
         for s in ("4", "5")
     ]  # fmt: skip
-    wins = sum(change < 0 for change in changes)
-    assert f"{np.mean(changes):+.0f} %" in printed.split("| gn_fast |")[-1].split("|")[0] and f" {wins}/2" in printed
+    wins = sum(value < 0 for value in log_ratios)
+    assert f"{100 * np.expm1(np.mean(log_ratios)):+.0f} %" in printed.split("| gn_fast |")[-1].split("|")[0] and f" {wins}/2" in printed
     # other data settings are refused, and so is an unknown reference
     assert main([*common[:-3], "--horizon", "6", "--no-bfloat16", "--seeds", "4", "--presets", "mlp", "--out",
                  str(other)]) == 0  # fmt: skip

@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import copy
 import dataclasses
+import math
 import os
 import platform
 import sys
@@ -505,8 +506,11 @@ def merge_seed_reports(paths: list[str]) -> dict[str, dict]:
 
 def paired_table(reports: dict[str, dict], reference: str) -> str:
     """Markdown: every preset against ``reference`` on the same seeds' data (a paired comparison): the
-    relative change of its normalised error, ``100 (preset - reference) / reference`` %, mean over seeds
-    with its 95 % t interval, and in how many seeds the preset had the lower error."""
+    ratio of its normalised error to the reference's, as a change in % of the geometric mean over seeds
+    (``exp(mean log(preset / reference)) - 1``) with the 95 % t interval of that mean, and in how many
+    seeds the preset had the lower error. Ratios, not differences, because the errors of one cell range
+    over orders of magnitude between seeds (a diverging open-loop rollout); their logarithms are what
+    is roughly normal."""
     from gn_tools.experiments.seeds import mean_interval
 
     first = next(iter(reports.values()))
@@ -518,8 +522,9 @@ def paired_table(reports: dict[str, dict], reference: str) -> str:
         columns += [(f"{fault} 0-shot", "zero_shot", fault), (f"{fault} tuned", "fine_tuned", fault)]
     names = [n for n in first["results"] if n not in ("zero_change", reference)]
     lines = [
-        f"Error relative to {reference} on the same data, mean over seeds {', '.join(reports)} [95 % t interval], "
-        f"and seeds with a lower error than {reference} (each cell: 1-step; {horizon}-step)",
+        f"Error relative to {reference} on the same data: change of the geometric mean ratio over seeds "
+        f"{', '.join(reports)} [95 % t interval], and seeds with a lower error than {reference} "
+        f"(each cell: 1-step; {horizon}-step)",
         "",
         "| preset | " + " | ".join(title for title, _, _ in columns) + " |",
         "|---|" + "---|" * len(columns),
@@ -529,19 +534,23 @@ def paired_table(reports: dict[str, dict], reference: str) -> str:
         for _, kind, test in columns:
             parts = []
             for metric in ("one_step", f"{horizon}_step"):
-                changes = []
+                log_ratios = []
                 for report in reports.values():
                     ours = report["results"][name][kind][test][metric]["norm"]
                     theirs = report["results"][reference][kind][test][metric]["norm"]
-                    changes.append(100.0 * (ours - theirs) / theirs)
-                stats = mean_interval(changes)
-                wins = sum(change < 0 for change in changes)
+                    log_ratios.append(math.log(ours / theirs))
+                stats = mean_interval(log_ratios)
+                wins = sum(value < 0 for value in log_ratios)
+
+                def percent(log_ratio: float) -> str:
+                    return f"{100.0 * math.expm1(log_ratio):+.0f}"
+
                 interval = (
-                    f" [{stats['mean'] - stats['ci95']:+.0f}, {stats['mean'] + stats['ci95']:+.0f}]"
+                    f" [{percent(stats['mean'] - stats['ci95'])}, {percent(stats['mean'] + stats['ci95'])}]"
                     if stats["ci95"] is not None
                     else ""
                 )
-                parts.append(f"{stats['mean']:+.0f} %{interval} {wins}/{len(changes)}")
+                parts.append(f"{percent(stats['mean'])} %{interval} {wins}/{len(log_ratios)}")
             cells.append("; ".join(parts))
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
