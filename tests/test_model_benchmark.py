@@ -82,7 +82,8 @@ def test_table_merges_reports_of_other_presets_and_compares_paired(tmp_path, cap
         for s in ("4", "5")
     ]  # fmt: skip
     wins = sum(value < 0 for value in log_ratios)
-    assert f"{100 * np.expm1(np.mean(log_ratios)):+.0f} %" in printed.split("| gn_fast |")[-1].split("|")[0] and f" {wins}/2" in printed
+    healthy_cell = printed.split("| gn_fast |")[-1].split("|")[0]
+    assert f"{100 * np.expm1(np.mean(log_ratios)):+.0f} %" in healthy_cell and f" {wins}/2" in healthy_cell
     # other data settings are refused, and so is an unknown reference
     assert main([*common[:-3], "--horizon", "6", "--no-bfloat16", "--seeds", "4", "--presets", "mlp", "--out",
                  str(other)]) == 0  # fmt: skip
