@@ -18,7 +18,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from gn_model.model import ForwardModel, renormalise_quaternions
+from gn_model.model import ForwardModel, open_loop, renormalise_quaternions
 
 
 class EnsembleModel(nn.Module):
@@ -64,12 +64,7 @@ class EnsembleModel(nn.Module):
 
     def rollout(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Open-loop mean states ``[B, H, S]`` from ``state [B, S]`` and ``actions [B, H, A]``."""
-        states = []
-        current = state
-        for step in range(actions.shape[1]):
-            current = self.predict_next(current, actions[:, step])
-            states.append(current)
-        return torch.stack(states, dim=1)
+        return open_loop(self.predict_next, state, actions)
 
 
 def member_seed(seed: int, member: int) -> int:

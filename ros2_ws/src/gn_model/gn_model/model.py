@@ -20,6 +20,7 @@ import copy
 import ctypes
 import os
 import sys
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import torch
@@ -174,12 +175,7 @@ class ForwardModel(nn.Module):
 
     def rollout(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Open-loop states ``[B, H, S]`` (s_{t+1} ... s_{t+H}) from ``state [B, S]``, ``actions [B, H, A]``."""
-        states = []
-        current = self._as_input(state)
-        for step in range(actions.shape[1]):
-            current = self.predict_next(current, actions[:, step])
-            states.append(current)
-        return torch.stack(states, dim=1)
+        return open_loop(self.predict_next, self._as_input(state), actions)
 
     def _as_input(self, values: torch.Tensor) -> torch.Tensor:
         if isinstance(values, torch.Tensor) and values.device == self.device and values.dtype == torch.float32:
@@ -250,6 +246,19 @@ class ForwardModel(nn.Module):
         if state is not None:
             error = self.delta_to_model_frame(error, self.link_rotations(self._as_input(state)))
         return (error * weight).square().sum(dim=-1) / weight.count_nonzero().clamp_min(1)
+
+
+def open_loop(
+    predict_next: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], state: torch.Tensor, actions: torch.Tensor
+) -> torch.Tensor:
+    """States ``[B, H, S]`` of feeding ``predict_next`` its own predictions from ``state [B, S]`` under
+    ``actions [B, H, A]``."""
+    states = []
+    current = state
+    for step in range(actions.shape[1]):
+        current = predict_next(current, actions[:, step])
+        states.append(current)
+    return torch.stack(states, dim=1)
 
 
 def quaternion_matrices(quaternions: torch.Tensor) -> torch.Tensor:

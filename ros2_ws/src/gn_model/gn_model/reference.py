@@ -49,24 +49,9 @@ def reference_gn_block(block: GNBlock, graph: Graphs) -> Graphs:
 def reference_graph_network(network: GraphNetwork, features: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
     """Figure 2c with :func:`reference_gn_block`: delta ``[B, S]`` (model units), per-sample loops."""
     graph = network.input_graph(features, action)
-    latent = reference_gn_block(network.block1, graph)
-    skip = Graphs(
-        torch.cat((latent.nodes, graph.nodes), dim=-1),
-        torch.cat((latent.edges, graph.edges), dim=-1),
-        torch.cat((latent.globals_, graph.globals_), dim=-1),
-        graph.senders,
-        graph.receivers,
-    )
-    out = reference_gn_block(network.block2, skip)
-    for _ in range(network.core_steps - 1):  # the same GNB2 again on concat(its output, G)
-        skip = Graphs(
-            torch.cat((out.nodes, graph.nodes), dim=-1),
-            torch.cat((out.edges, graph.edges), dim=-1),
-            torch.cat((out.globals_, graph.globals_), dim=-1),
-            graph.senders,
-            graph.receivers,
-        )
-        out = reference_gn_block(network.block2, skip)
+    out = reference_gn_block(network.block1, graph)
+    for _ in range(network.core_steps):  # GNB2 on concat(GNB1(G), G), then again on concat(its output, G)
+        out = reference_gn_block(network.block2, _skip(out, graph))
     num_joints = network.structure.num_joints
     head = network.node_head
 
@@ -81,3 +66,14 @@ def reference_graph_network(network: GraphNetwork, features: torch.Tensor, actio
         joint_part = [network.joint_head(out.edges[b, j] + out.edges[b, num_joints + j]) for j in range(num_joints)]
         rows.append(torch.cat(node_part + joint_part))
     return torch.stack(rows)
+
+
+def _skip(latent: Graphs, graph: Graphs) -> Graphs:
+    """The graph skip connection concat(latent, G), feature-wise on nodes, edges and globals."""
+    return Graphs(
+        torch.cat((latent.nodes, graph.nodes), dim=-1),
+        torch.cat((latent.edges, graph.edges), dim=-1),
+        torch.cat((latent.globals_, graph.globals_), dim=-1),
+        graph.senders,
+        graph.receivers,
+    )
