@@ -512,7 +512,8 @@ class GraphNetwork(nn.Module):
             if nodes2.weight is None:
                 weight, bias = head.weight, head.bias
             else:  # [N, 13, Ln] @ [Ln, K] and the last layer's bias through each node's head
-                weight, bias = head.weight @ nodes2.weight, head.bias + head.weight @ nodes2.bias
+                weight = head.weight @ nodes2.weight
+                bias = head.bias if nodes2.bias is None else head.bias + head.weight @ nodes2.bias
             node_deltas = torch.baddbmm(bias.unsqueeze(1), nodes2.hidden, weight.transpose(1, 2)).transpose(0, 1)
         else:
             weight, constant = nodes2.through(self.node_head.weight)
