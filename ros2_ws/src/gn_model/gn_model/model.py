@@ -189,7 +189,8 @@ class ForwardModel(nn.Module):
         with torch.no_grad():
             rotations = self.link_rotations(states)
             features = self.features(states, rotations)
-            deltas = self.delta_to_model_frame(self._as_input(deltas), rotations)
+            if rotations is not None:  # otherwise the deltas go in as given (float64 statistics)
+                deltas = self.delta_to_model_frame(self._as_input(deltas), rotations)
         self.normaliser.fit(features, actions, deltas)
 
     def loss(
