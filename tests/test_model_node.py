@@ -71,7 +71,11 @@ def test_trains_publishes_and_survives_sigkill(tmp_path, ros_context) -> None:  
         # and it goes on learning from there
         _drive(probe, 350, rng)
         sent = _transitions_seen(probe)
-        assert spin_until(probe, lambda: probe.weights[-1].version > before_kill_version, 90.0)
+        assert spin_until(probe, lambda: probe.weights[-1].version > before_kill_version, 90.0), (
+            # seen once in CI beside an experiment: no retraining logged; say what the node had received
+            f"sent {sent} transitions, node diagnostics {probe.diagnostic_values('gn_model')}; log: "
+            + (tmp_path / "model2.log").read_text()[-2000:]
+        )
         assert stop_node(model) == 0  # SIGTERM: clean exit, buffer flushed
         with TransitionBuffer(data_dir) as on_disk:
             assert len(on_disk) == sent
