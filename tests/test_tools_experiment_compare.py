@@ -78,7 +78,7 @@ def test_refuses_other_experiments_settings_and_labels(tmp_path: Path, capsys: p
     assert allowed["rows"][0]["cell"] == "task, fine-tuned at 500 samples"
     with pytest.raises(ExperimentError, match="different experiments"):
         compare(Side.parse(f"{a}:gn-x"), Side.parse(f"{c}:mlp-y"))
-    with pytest.raises(ExperimentError, match="no model 'gn-z'"):
+    with pytest.raises(ExperimentError, match="no model or bound 'gn-z'"):
         compare(Side.parse(f"{a}:gn-z"), Side.parse(f"{a}:gn-x"))
     with pytest.raises(ExperimentError, match="DIR:LABEL"):
         Side.parse("no-label")
@@ -92,3 +92,18 @@ def test_main_writes_table_and_json(tmp_path: Path) -> None:
     assert main([f"{a}:gn-x", f"{a}:gn-x", "--out", str(out), "--json", str(data)]) == 0
     assert "+0.0" in out.read_text()
     assert json.loads(data.read_text())["rows"][0]["a_minus_b"]["a_higher"] == 0
+
+
+def test_a_model_pairs_with_a_bound_task_by_task(tmp_path: Path) -> None:
+    """zero_shot bounds (oracle, random) are cells of the same names as the models' frozen returns."""
+    out = _write_experiment(tmp_path / "a", "zero_shot", "gn-x", {0: [3.0], 1: [5.0]})
+    summary = json.loads((out / "results.json").read_text())
+    summary["settings"]["bounds"] = {"methods": ["oracle"], "steps": 0}
+    (out / "results.json").write_text(json.dumps(summary))
+    for seed, oracle in ((0, 10.0), (1, 9.0)):
+        path = out / f"seed_{seed}" / "results.json"
+        data = json.loads(path.read_text())
+        data["results"]["bounds"] = {"task0": {"oracle": {"mean_return": oracle}}}
+        path.write_text(json.dumps(data))
+    (row,) = compare(Side.parse(f"{out}:gn-x"), Side.parse(f"{out}:oracle"))["rows"]
+    assert row["cell"] == "task0, frozen" and row["a_minus_b"]["differences"] == [-7.0, -4.0]

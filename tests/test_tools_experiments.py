@@ -109,6 +109,104 @@ def test_shipped_definitions_plan_the_papers_runs() -> None:
     assert fine.checkpoint_steps() == [20000, 40000, 60000, 80000, 100000]
 
 
+def test_bounds_plan_one_run_per_cell_without_a_model(tmp_path: Path) -> None:
+    """oracle / random: one run per robot (learning_curve) or task, no gn_model, the task's terrain and faults."""
+    curve = build_experiment(str(write(tmp_path, minimal(bounds={"methods": "oracle,random"}))))
+    bounds = [r for r in plan_runs(curve, presets=PRESETS) if r.is_bound]
+    assert [(r.name, r.steps, r.task) for r in bounds] == [
+        ("bound_half_cheetah_oracle", 100, None),  # one episode by default
+        ("bound_half_cheetah_random", 100, None),
+    ]
+    oracle, random = bounds
+    assert set(oracle.params) == set(random.params) == {"gn_sim", "gn_mpc"}
+    assert (oracle.params["gn_mpc"]["model"], oracle.params["gn_mpc"]["random_steps"]) == ("oracle", 0)
+    assert oracle.params["gn_mpc"]["candidates"] == curve.planner.candidates
+    assert (random.params["gn_mpc"]["model"], random.params["gn_mpc"]["random_steps"]) == ("learned", 100)
+    assert oracle.params["gn_sim"] == {"robot": "half_cheetah", "seed": 0, "episode_steps": 100, "mode": "lockstep"}
+
+    zero_shot = build_experiment(str(write(tmp_path, minimal("zero_shot", bounds={"methods": ["oracle"]}))))
+    bounds = [r for r in plan_runs(zero_shot, presets=PRESETS) if r.is_bound]
+    assert [(r.name, r.robot, r.steps) for r in bounds] == [
+        ("bound_crippled_half_cheetah_oracle", "half_cheetah", 300),  # evaluate.steps by default
+        ("bound_crippled_ant_oracle", "ant", 300),
+    ]
+    assert bounds[0].faults[0]["request"] == {"joint": "bthigh", "strength": 0.0}
+    fine = build_experiment(
+        str(
+            write(
+                tmp_path,
+                minimal("fine_tuning", tasks=["half_cheetah_blocks"], bounds={"methods": ["random"], "steps": 200}),
+            )
+        )
+    )
+    (blocks,) = [r for r in plan_runs(fine, presets=PRESETS) if r.is_bound]
+    assert (blocks.name, blocks.steps, blocks.params["gn_sim"]["terrain"]) == (
+        "bound_half_cheetah_blocks_random",
+        200,
+        "blocks",
+    )
+    assert blocks.params["gn_mpc"]["random_steps"] == 200
+
+
+def test_settings_without_bounds_are_recorded_as_before() -> None:
+    """Outputs written before bounds existed must still resume: no bounds, no key in the settings."""
+    from gn_tools.experiments.report import config_record
+
+    assert "bounds" not in config_record(build_experiment("learning_curve", smoke=True))
+    with_bounds = config_record(build_experiment("learning_curve", smoke=True, settings=["bounds.methods=random"]))
+    assert with_bounds["bounds"] == {"methods": ["random"], "steps": 0}
+
+
+def test_bound_results_tables_and_plots(tmp_path: Path) -> None:
+    from gn_tools.experiments.report import table_markdown, write_plots
+    from gn_tools.experiments.seeds import aggregate
+    from gn_tools.experiments.seeds import table_markdown as seeds_table
+    from gn_tools.experiments.seeds import write_plots as seeds_plots
+
+    config = build_experiment("zero_shot", smoke=True, settings=["bounds.methods=oracle,random", "seeds=[0, 1]"])
+    labels = [m.label for m in config.models]
+
+    def seed_results(offset: float) -> dict:
+        stats = {"mean_return": 5.0 + offset, "std_return": 1.0, "episodes": 2, "excluded_episodes": 0}
+        bound = {
+            "oracle": {"mean_return": 50.0 + offset, "std_return": None, "episodes": 1},
+            "random": {"mean_return": -3.0 + offset, "std_return": None, "episodes": 1},
+        }
+        return {
+            "transfer": {t.name: {lb: dict(stats) for lb in labels} for t in config.tasks},
+            "bounds": {t.name: bound for t in config.tasks},
+        }
+
+    one = seed_results(0.0)
+    table = table_markdown(config, one, ["# test"])
+    assert "| cell | oracle | random |" in table and "| crippled_half_cheetah | 50.0 (1) | -3.0 (1) |" in table
+    assert write_plots(config, one, tmp_path) == ["zero_shot.png"]
+    across = aggregate(config, {0: seed_results(0.0), 1: seed_results(2.0)})
+    oracle = across["bounds"]["crippled_half_cheetah"]["oracle"]
+    assert (oracle["mean"], oracle["n"], oracle["by_seed"]) == (51.0, 2, {0: 50.0, 1: 52.0})
+    assert "| crippled_half_cheetah | 51.0 ± " in seeds_table(config, across, ["# test"])
+    (tmp_path / "seeds").mkdir()
+    assert seeds_plots(config, across, tmp_path / "seeds") == ["zero_shot.png"]
+    for kind in ("learning_curve", "fine_tuning"):  # horizontal bound lines on the curves
+        other = build_experiment(kind, smoke=True, settings=["bounds.methods=oracle"])
+        cell = other.bound_cells()[0][0]
+        row = {"samples": 10, "mean": 1.0, "ci95": 0.5, "n": 2, "values": [0.5, 1.5], "by_seed": {0: 0.5, 1: 1.5}}
+        rows = {"rows": [row]}
+        models = {m.label: rows for m in other.models}
+        curves = (
+            models
+            if kind == "learning_curve"
+            else {t.name: {lb: {"fine_tuned": rows} for lb in models} for t in other.tasks}
+        )
+        data = {
+            "curves": curves,
+            "bounds": {cell: {"oracle": {"mean": 3.0, "ci95": 1.0, "n": 2, "values": [2.0, 4.0]}}},
+        }
+        (tmp_path / kind).mkdir()
+        assert seeds_plots(other, data, tmp_path / kind) == [f"{kind}.png"]
+        assert "| " + cell + " | 3.0 ± 1.0 (2) |" in seeds_table(other, data, ["# test"])
+
+
 @pytest.mark.parametrize("kind", KINDS)
 def test_smoke_profiles_are_small_and_valid(kind: str) -> None:
     config = build_experiment(kind, smoke=True)
@@ -167,6 +265,10 @@ def test_scaling_and_settings() -> None:
         ("fine_tuning", {"adapt": {"steps": 1000, "train_every": 5000}}, "adapt.train_every"),
         ("fine_tuning", {"scratch": "yes"}, "scratch must be true or false"),
         ("fine_tuning", {"adapt": {"steps": 1000, "train_every": 500, "random_steps": 5}}, "unknown key"),
+        ("learning_curve", {"bounds": {"methods": ["perfect"]}}, r"bounds.methods\[0\] must be one of oracle, random"),
+        ("learning_curve", {"bounds": {"methods": ["oracle", "oracle"]}}, "lists a method twice"),
+        ("zero_shot", {"bounds": {"methods": ["random"], "steps": 50}}, "no bound episode would complete"),
+        ("zero_shot", {"bounds": {"method": ["random"]}}, "unknown key method in bounds; valid keys: methods, steps"),
     ],
 )
 def test_bad_definitions_are_refused_clearly(kind: str, changes: dict, message: str, tmp_path: Path) -> None:
@@ -367,15 +469,29 @@ def test_module_imports_without_rclpy() -> None:
     not (REPO / "ros2_ws/install/gn_model/lib/gn_model/model_node").exists(), reason="the nodes are not built"
 )
 def test_learning_curve_smoke_end_to_end(tmp_path: Path) -> None:
-    """Two real online runs (GN and MLP); results.json is what the runs' analyses say."""
+    """Two real online runs (GN and MLP) and the two bounds; results.json is what the runs' analyses say."""
     from gn_tools.experiments import run_experiment
 
-    config = build_experiment("learning_curve", smoke=True, settings=["train.steps=600", "checkpoints=3"])
+    settings = ["train.steps=600", "checkpoints=3", "bounds.methods=oracle,random"]
+    config = build_experiment("learning_curve", smoke=True, settings=settings)
     out = tmp_path / "experiment"
     results = run_experiment(config, out)
     assert results["status"] == "done" and json.loads((out / "results.json").read_text()) == results
-    assert [r["name"] for r in results["runs"]] == ["learn_half_cheetah_gn-gn_best", "learn_half_cheetah_mlp-mlp"]
-    for record in results["runs"]:
+    assert [r["name"] for r in results["runs"]] == [
+        "learn_half_cheetah_gn-gn_best",
+        "learn_half_cheetah_mlp-mlp",
+        "bound_half_cheetah_oracle",
+        "bound_half_cheetah_random",
+    ]
+    bounds = results["results"]["bounds"]["half_cheetah"]
+    for record in results["runs"][2:]:  # one 50-step episode, no model node, nothing trained
+        run_dir = Path(record["run_dir"])
+        assert record["complete_episodes"] == bounds[record["model"]]["episodes"] == 1
+        assert record["weights"] == [] and record["checkpoint"] is None
+        assert not (run_dir / "gn_model.log").exists() and (run_dir / "gn_mpc.log").exists()
+    # the oracle plans on the true physics: it runs forward, random actions do not get far
+    assert bounds["oracle"]["mean_return"] > bounds["random"]["mean_return"] + 5.0, bounds
+    for record in results["runs"][:2]:
         run_dir = Path(record["run_dir"])
         assert run_dir.parent == out
         summary = json.loads((run_dir / "analysis" / "summary.json").read_text())
@@ -395,25 +511,26 @@ def test_learning_curve_smoke_end_to_end(tmp_path: Path) -> None:
         assert (out / name).stat().st_size > 0
     table = (out / "table.md").read_text()
     assert "| samples | gn-gn_best | mlp-mlp |" in table and "![learning_curve](learning_curve.png)" in table
+    assert "| cell | oracle | random |" in table
     assert all(
         r["seed"] == 0 and r["provenance"]["commit"] and r["provenance"]["machine"]["cpus"] for r in results["runs"]
     )
 
     # Resuming. A finished experiment is not run again.
     assert run_experiment(config, out) == results
-    # An interrupted one: the first run's record is kept and skipped; the second, whose directory is there
-    # without a record, is set aside and run again from its start.
-    interrupted = dict(results, status="interrupted", runs=results["runs"][:1])
+    # An interrupted one: the first three runs' records are kept and skipped; the last, whose directory is
+    # there without a record, is set aside and run again from its start.
+    interrupted = dict(results, status="interrupted", runs=results["runs"][:3])
     interrupted.pop("results")
     (out / "results.json").write_text(json.dumps(interrupted))
-    second = Path(results["runs"][1]["run_dir"])
+    last = Path(results["runs"][3]["run_dir"])
     resumed = run_experiment(config, out)
-    assert resumed["status"] == "done" and resumed["runs"][0] == results["runs"][0]
-    assert resumed["runs"][1]["name"] == second.name and (out / f"{second.name}.incomplete-1" / "bag").is_dir()
-    assert (second / "bag").is_dir() and resumed["runs"][1]["total_steps"] >= 600
+    assert resumed["status"] == "done" and resumed["runs"][:3] == results["runs"][:3]
+    assert resumed["runs"][3]["name"] == last.name and (out / f"{last.name}.incomplete-1" / "bag").is_dir()
+    assert (last / "bag").is_dir() and resumed["runs"][3]["total_steps"] >= 50
     assert len(resumed["sessions"]) == 2
     # Another experiment in the same directory is refused, and changes nothing.
-    other = build_experiment("learning_curve", smoke=True, settings=["train.steps=600", "checkpoints=2"])
+    other = build_experiment("learning_curve", smoke=True, settings=[*settings[:1], "checkpoints=2", *settings[2:]])
     before = (out / "results.json").read_text()
     with pytest.raises(ExperimentError, match="holds another experiment .*checkpoints"):
         run_experiment(other, out)

@@ -44,6 +44,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     parser.add_argument("--models", help="comma-separated ARCH[:PRESET], e.g. gn:paper,mlp:mlp_paper,gn")
     parser.add_argument("--tasks", help="comma-separated tasks of config/experiments/tasks.yaml")
+    parser.add_argument(
+        "--bounds",
+        help="comma-separated reference controllers run in every cell beside the models: oracle (the MPC on the "
+        "true physics), random (uniform random actions); = --set bounds.methods=...",
+    )
     parser.add_argument("--seed", type=int, help="seed of the simulator, the model and the planner")
     parser.add_argument(
         "--seeds",
@@ -92,7 +97,10 @@ def main(argv: list[str] | None = None) -> int:
                 changes["seeds"] = [int(seed) for seed in args.seeds.split(",") if seed.strip()]
             except ValueError:
                 raise ExperimentError(f"--seeds takes comma-separated integers, got {args.seeds!r}") from None
-        config = build_experiment(args.name, args.smoke, args.scale, args.steps, args.settings, changes)
+        settings = list(args.settings)
+        if args.bounds is not None:  # before the --set values, so that --set bounds.steps=... still applies
+            settings.insert(0, f"bounds.methods={args.bounds}")
+        config = build_experiment(args.name, args.smoke, args.scale, args.steps, settings, changes)
         command = " ".join(["scripts/experiment", *(sys.argv[1:] if argv is None else argv)])
         if config.seeds and args.dry_run:
             print(f"[experiment] seeds {list(config.seeds)}, each as planned here for seed {config.seeds[0]}:")

@@ -3,7 +3,8 @@
 ``scripts/experiment_compare DIR_A:LABEL_A DIR_B:LABEL_B [--out FILE.md] [--json FILE.json]``
 
 Each side names a multi-seed experiment output (the ``--out`` of ``scripts/experiment --seeds``,
-or its ``results.json``) and one of its model labels (``gn-gn_decoders``, ``mlp-mlp``). Both sides
+or its ``results.json``) and one of its model labels (``gn-gn_decoders``, ``mlp-mlp``) or bound
+methods (``oracle``, ``random``; in zero_shot a model pairs with them task by task). Both sides
 may be the same output (two models of one experiment) or two outputs of the same experiment with
 the same settings but other models (a new candidate against a baseline that already ran). For every
 cell both sides have (learning_curve: the return at each checkpoint; zero_shot: the return on each
@@ -67,9 +68,19 @@ def load_results(path: Path) -> dict[str, Any]:
 
 
 def seed_cells(seed_results: Mapping[str, Any], kind: str, label: str) -> dict[str, float | None]:
-    """One seed's numbers of one model, by cell name (an ordered dict: the table's rows)."""
+    """One seed's numbers of one model (or bound method), by cell name (an ordered dict: the table's rows).
+
+    A bound's cells: ``{task}, frozen`` in zero_shot (so a model pairs with it task by task), else
+    ``{robot or task}, bound`` (bounds have no checkpoints)."""
     results = seed_results.get("results") or {}
     cells: dict[str, float | None] = {}
+    bounds = results.get("bounds") or {}
+    if any(label in by_method for by_method in bounds.values()):
+        for cell, by_method in bounds.items():
+            if label in by_method:
+                name = f"{cell}, frozen" if kind == "zero_shot" else f"{cell}, bound"
+                cells[name] = by_method[label].get("mean_return")
+        return cells
     if kind == "learning_curve":
         curve = (results.get("curves") or {}).get(label)
         for row in (curve or {}).get("rows", []):
@@ -92,9 +103,11 @@ def seed_cells(seed_results: Mapping[str, Any], kind: str, label: str) -> dict[s
 def side_values(side: Side) -> tuple[dict[str, Any], dict[str, dict[int, float]]]:
     """(results.json, {cell: {seed: value}}) of one side; seeds without the value are left out."""
     results = load_results(side.results_path)
-    models = results["settings"].get("models", [])
+    models = [*results["settings"].get("models", []), *(results["settings"].get("bounds") or {}).get("methods", [])]
     if side.label not in models:
-        raise ExperimentError(f"{side.results_path}: no model {side.label!r} (its models: {', '.join(models)})")
+        raise ExperimentError(
+            f"{side.results_path}: no model or bound {side.label!r} (its models and bounds: {', '.join(models)})"
+        )
     values: dict[str, dict[int, float]] = {}
     for seed, directory in results["per_seed"].items():
         seed_path = side.results_path.parent / directory / "results.json"

@@ -21,6 +21,7 @@ import yaml
 
 from gn_tools.experiments.schema import (
     TOP_KEYS,
+    BoundsSettings,
     ExperimentError,
     ExperimentFile,
     FineTuningFile,
@@ -67,6 +68,8 @@ class ExperimentConfig:
     """``sim.episode_steps``."""
     planner: PlannerSettings = PlannerSettings()
     """The MPC's planner."""
+    bounds: BoundsSettings = BoundsSettings()
+    """Reference controllers (oracle MPC, random actions) run beside the models in every cell."""
     seed: int = 0
     """``seed`` of the simulator, the model and the planner."""
     seeds: tuple[int, ...] = ()
@@ -108,6 +111,19 @@ class ExperimentConfig:
         if self.kind == "learning_curve":
             return (self.robot,)
         return tuple(dict.fromkeys(t.robot for t in self.tasks))
+
+    @property
+    def bound_steps(self) -> int:
+        """Control steps of each bound run: ``bounds.steps``, else ``evaluate_steps`` (zero_shot) or one episode."""
+        if self.bounds.steps:
+            return self.bounds.steps
+        return self.evaluate_steps if self.kind == "zero_shot" else self.episode_steps
+
+    def bound_cells(self) -> tuple[tuple[str, str, str | None], ...]:
+        """(cell, robot, task) the bounds run in: the robot (learning_curve) or every task."""
+        if self.kind == "learning_curve":
+            return ((self.robot, self.robot, None),)
+        return tuple((t.name, t.robot, t.name) for t in self.tasks)
 
     def checkpoint_steps(self) -> list[int]:
         """c_1 .. c_n: evenly spaced sample counts up to :attr:`curve_steps`."""
@@ -175,6 +191,7 @@ def parse_experiment(
         train=validated.train,
         episode_steps=validated.episode_steps,
         planner=validated.planner,
+        bounds=validated.bounds,
         seed=validated.seed,
         seeds=tuple(validated.seeds),
         device=validated.device,

@@ -3,7 +3,8 @@
 :func:`plan_runs` turns an :class:`~gn_tools.experiments.config.ExperimentConfig` into
 :class:`PlannedRun` s, in order: per robot and model the online run on the healthy robot (none for
 models whose healthy checkpoint is reused), then per task and model the frozen run (zero_shot) or
-the fine-tuning and from-scratch runs (fine_tuning). Training settings a budget leaves at 0 come
+the fine-tuning and from-scratch runs (fine_tuning), then the bound runs (``bounds.methods``: per
+robot or task and method one run without a model node). Training settings a budget leaves at 0 come
 from the model's preset in :mod:`gn_model.presets` (:func:`preset_training`), never from a copy.
 """
 
@@ -23,9 +24,10 @@ if TYPE_CHECKING:  # gn_model.config is light, but only the type is needed here
 
 FROZEN_TRAIN_EVERY = 10**9
 """``model.train_every`` of a frozen run: the node's largest allowed value, never reached in a run."""
-ROLES = ("learn", "train", "evaluate", "fine_tune", "scratch")
+ROLES = ("learn", "train", "evaluate", "fine_tune", "scratch", "bound")
 """learn: learning_curve's online run; train: healthy run for a later experiment step; evaluate:
-frozen run; fine_tune: from the healthy checkpoint on a task; scratch: from nothing on a task."""
+frozen run; fine_tune: from the healthy checkpoint on a task; scratch: from nothing on a task;
+bound: a reference controller (oracle MPC, random actions), no model."""
 
 
 # --- presets (gn_model.presets: ROS-free, but it imports torch, so only when needed) --------
@@ -100,9 +102,25 @@ class PlannedRun:
     """Start from the healthy checkpoint of this robot and model (``model.init_weights``)."""
 
     @property
+    def is_bound(self) -> bool:
+        """A reference controller's run: no model node, ``model.label`` is the method (oracle, random)."""
+        return self.role == "bound"
+
+    @property
     def produces_checkpoint(self) -> bool:
         """Its checkpoint is the healthy model of later runs."""
         return self.role in ("learn", "train")
+
+
+def simulator_params(config: ExperimentConfig, robot: str, sim_params: Mapping[str, Any]) -> dict[str, Any]:
+    """``gn_sim`` parameters of every run: the robot, the seed, the episode length, lockstep; the task's."""
+    return {
+        "robot": robot,
+        "seed": config.seed,
+        "episode_steps": config.episode_steps,
+        "mode": "lockstep",
+        **sim_params,
+    }
 
 
 def node_params(
@@ -110,13 +128,7 @@ def node_params(
 ) -> dict[str, dict[str, Any]]:
     """The parameters every run of the experiment sets, per node."""
     return {
-        "gn_sim": {
-            "robot": robot,
-            "seed": config.seed,
-            "episode_steps": config.episode_steps,
-            "mode": "lockstep",
-            **sim_params,
-        },
+        "gn_sim": simulator_params(config, robot, sim_params),
         "gn_model": {
             "architecture": model.architecture,
             "preset": model.preset,
@@ -133,6 +145,23 @@ def node_params(
             "device": config.device,
         },
     }
+
+
+def bound_params(config: ExperimentConfig, method: str, robot: str, sim_params: Mapping[str, Any]) -> dict:
+    """Node parameters of a bound run (no ``gn_model``): the oracle MPC or random actions throughout."""
+    mpc = {
+        "planner": config.planner.planner,
+        "candidates": config.planner.candidates,
+        "horizon": config.planner.horizon,
+        "iterations": config.planner.iterations,
+        "seed": config.seed,
+        "device": config.device,
+    }
+    if method == "oracle":
+        mpc.update(model="oracle", random_steps=0)
+    else:  # every step a uniform random action (the learned model is never asked)
+        mpc.update(model="learned", random_steps=config.bound_steps)
+    return {"gn_sim": simulator_params(config, robot, sim_params), "gn_mpc": mpc}
 
 
 def training_params(budget: OnlineBudget, preset: PresetTraining, finetune: bool) -> dict[str, Any]:
@@ -230,6 +259,22 @@ def plan_runs(
                         task.robot if finetune else None,
                     )
                 )
+    tasks = {t.name: t for t in config.tasks}
+    for cell, robot, task_name in config.bound_cells():
+        task = tasks.get(task_name) if task_name is not None else None
+        for method in config.bounds.methods:
+            runs.append(
+                PlannedRun(
+                    f"bound_{cell}_{method}",
+                    "bound",
+                    robot,
+                    ModelChoice(method),
+                    config.bound_steps,
+                    bound_params(config, method, robot, task.sim_params if task else {}),
+                    task_name,
+                    task.faults if task else (),
+                )
+            )
     return runs
 
 
@@ -253,6 +298,16 @@ def reused_checkpoints(outputs: Iterable[Path | str]) -> dict[str, dict[str, str
 
 def describe_run(planned: PlannedRun) -> str:
     """One line: what a run is and its key parameters."""
+    extra = {k: v for k, v in planned.params["gn_sim"].items() if k in ("terrain", "terrain_seed")}
+    faults = f", {len(planned.faults)} fault(s) at step(s) {sorted({f['at_step'] for f in planned.faults})}"
+    if planned.is_bound:
+        what = "oracle MPC (true physics)" if planned.model.label == "oracle" else "uniform random actions"
+        return (
+            f"{planned.name}: {planned.robot}{' / ' + planned.task if planned.task else ''}, bound: {what}, "
+            f"{planned.steps} steps, no model"
+            + (faults if planned.faults else "")
+            + (f", sim {extra}" if extra else "")
+        )
     model = planned.params["gn_model"]
     what = {
         "learn": "online from scratch",
@@ -266,8 +321,6 @@ def describe_run(planned: PlannedRun) -> str:
         if model["train_every"] == FROZEN_TRAIN_EVERY
         else f"retrained every {model['train_every']} ({model['epochs_per_update']} epochs)"
     )
-    faults = f", {len(planned.faults)} fault(s) at step(s) {sorted({f['at_step'] for f in planned.faults})}"
-    extra = {k: v for k, v in planned.params["gn_sim"].items() if k in ("terrain", "terrain_seed")}
     return (
         f"{planned.name}: {planned.robot}{' / ' + planned.task if planned.task else ''}, {planned.model.label} "
         f"{what}, {planned.steps} steps, {planned.params['gn_mpc']['random_steps']} random, {training}"

@@ -68,10 +68,31 @@ def _evaluation(record: RunRecord) -> dict[str, Any]:
     return {"run": record.name, **stats, "policy_start_step": record.policy_start_step, "excluded_episodes": excluded}
 
 
+def bound_results(config: ExperimentConfig, records: Sequence[RunRecord]) -> dict[str, Any]:
+    """Per cell (robot or task) and bound method: the return statistics of its run's complete episodes."""
+    by_name = {r.name: r for r in records}
+    return {
+        cell: {
+            method: {"run": f"bound_{cell}_{method}", **return_statistics(by_name[f"bound_{cell}_{method}"].episodes)}
+            for method in config.bounds.methods
+        }
+        for cell, _, _ in config.bound_cells()
+    }
+
+
 def experiment_results(
     config: ExperimentConfig, records: Sequence[RunRecord], reused: Mapping[str, Mapping[str, str]]
 ) -> dict[str, Any]:
-    """The experiment's numbers from its runs (``results.json`` ``results``)."""
+    """The experiment's numbers from its runs (``results.json`` ``results``; ``bounds`` with bound methods)."""
+    results = _model_results(config, records, reused)
+    if config.bounds.methods:
+        results["bounds"] = bound_results(config, records)
+    return results
+
+
+def _model_results(
+    config: ExperimentConfig, records: Sequence[RunRecord], reused: Mapping[str, Mapping[str, str]]
+) -> dict[str, Any]:
     by_name = {r.name: r for r in records}
     checkpoints = config.checkpoint_steps() if config.kind != "zero_shot" else []
     if config.kind == "learning_curve":
@@ -140,6 +161,8 @@ def json_ready(value: Any) -> Any:
 def config_record(config: ExperimentConfig) -> dict[str, Any]:
     """The experiment's resolved settings for ``results.json``."""
     record = asdict(config)
+    if not config.bounds.methods:  # as before bounds existed: outputs from then still resume
+        del record["bounds"]
     record["models"] = [m.label for m in config.models]
     record["tasks"] = [asdict(t) for t in config.tasks]
     return json_ready(record)
@@ -221,7 +244,38 @@ def table_markdown(config: ExperimentConfig, results: Mapping[str, Any], header:
                         "(random actions before, although the run sets wait_for_weights: see its gn_mpc.log)."
                     )
             lines.append("")
+    if "bounds" in results:
+        methods = list(config.bounds.methods)
+        lines += [
+            "",
+            f"Bounds (no model; {config.bound_steps} steps per run; mean ± sd of the complete episodes (n)): "
+            "oracle = the MPC on the true physics, random = uniform random actions:",
+            "",
+            "| cell | " + " | ".join(methods) + " |",
+            "|---|" + "---:|" * len(methods),
+        ]
+        for cell, by_method in results["bounds"].items():
+            cells = []
+            for method in methods:
+                stats = by_method[method]
+                spread = f" ± {format_number(stats['std_return'])}" if stats["std_return"] is not None else ""
+                cells.append(f"{format_number(stats['mean_return'])}{spread} ({stats['episodes']})")
+            lines.append(f"| {cell} | " + " | ".join(cells) + " |")
     return "\n".join(lines).rstrip() + "\n"
+
+
+BOUND_STYLES = {"oracle": ("tab:green", "--"), "random": ("0.4", ":")}
+"""Colour and line style of each bound method's horizontal line."""
+
+
+def bound_lines(axes: Any, by_method: Mapping[str, Any], value_key: str = "mean_return") -> None:
+    """One horizontal line per bound method at its return (``by_method[method][value_key]``)."""
+    for method, stats in by_method.items():
+        value = stats.get(value_key)
+        if value is None:
+            continue
+        color, style = BOUND_STYLES.get(method, ("k", "-."))
+        axes.axhline(value, color=color, linestyle=style, linewidth=1.2, label=f"{method} (bound)")
 
 
 def _pyplot() -> Any:
@@ -250,17 +304,33 @@ def plot_curves(axes: Any, curve: Mapping[str, Any], label: str, style: str = "-
         axes.plot(steps, [0.02] * len(steps), "|", color=color, markersize=8, transform=axes.get_xaxis_transform())
 
 
-def task_bars(axes: Any, config: ExperimentConfig, cell: Any, ylabel: str, title: str) -> dict[str, list[float]]:
-    """Grouped bars, one group per task and one bar per model: ``cell(task, label) -> (mean or None, error)``;
-    returns each label's bar positions."""
-    labels = [m.label for m in config.models]
+def task_bars(
+    axes: Any,
+    config: ExperimentConfig,
+    cell: Any,
+    ylabel: str,
+    title: str,
+    bounds: Mapping[str, Mapping[str, tuple[float | None, float]]] | None = None,
+) -> dict[str, list[float]]:
+    """Grouped bars, one group per task and one bar per model: ``cell(task, label) -> (mean or None, error)``,
+    then one hatched bar per bound method (``bounds[task][method] -> (mean or None, error)``); returns each
+    label's bar positions (the models' and the bounds')."""
+    bounds = bounds or {}
+    methods = list(dict.fromkeys(m for by_method in bounds.values() for m in by_method))
+    labels = [m.label for m in config.models] + methods
     width = 0.8 / len(labels)
     positions = {}
     for index, label in enumerate(labels):
-        cells = [cell(t.name, label) for t in config.tasks]
+        is_bound = label in methods and label not in {m.label for m in config.models}
+        if is_bound:
+            cells = [bounds.get(t.name, {}).get(label, (None, 0.0)) for t in config.tasks]
+        else:
+            cells = [cell(t.name, label) for t in config.tasks]
         xs = [k + (index - (len(labels) - 1) / 2) * width for k in range(len(config.tasks))]
         means = [mean if mean is not None else math.nan for mean, _ in cells]
-        axes.bar(xs, means, width, yerr=[error for _, error in cells], capsize=3, label=label)
+        style = {"hatch": "//", "color": BOUND_STYLES.get(label, ("0.6", ""))[0], "alpha": 0.6} if is_bound else {}
+        shown = f"{label} (bound)" if is_bound else label
+        axes.bar(xs, means, width, yerr=[error for _, error in cells], capsize=3, label=shown, **style)
         positions[label] = xs
     axes.set_xticks(range(len(config.tasks)), [t.name.replace("_", "\n") for t in config.tasks], fontsize=8)
     axes.axhline(0.0, color="0.3", linewidth=0.8)
@@ -291,6 +361,7 @@ def write_plots(config: ExperimentConfig, results: Mapping[str, Any], out_dir: P
             axes.axvline(
                 config.train.random_steps, color="0.5", linestyle=":", linewidth=1, label="end of random steps"
             )
+        bound_lines(axes, results.get("bounds", {}).get(config.robot, {}))
         axes.set(
             xlabel="samples (control steps)",
             ylabel="episode return",
@@ -305,6 +376,10 @@ def write_plots(config: ExperimentConfig, results: Mapping[str, Any], out_dir: P
             lambda task, label: (transfer[task][label]["mean_return"], transfer[task][label]["std_return"] or 0.0),
             "episode return (mean ± sd)",
             f"Zero-shot transfer of the healthy models ({config.profile})",
+            bounds={
+                task: {m: (s["mean_return"], s["std_return"] or 0.0) for m, s in by_method.items()}
+                for task, by_method in results.get("bounds", {}).items()
+            },
         )
     else:
         count = len(config.tasks)
@@ -317,6 +392,7 @@ def write_plots(config: ExperimentConfig, results: Mapping[str, Any], out_dir: P
             if config.adapt is not None:
                 for k in range(config.adapt.train_every, config.adapt.steps + 1, config.adapt.train_every):
                     axes.axvline(k, color="0.6", linestyle=":", linewidth=0.8)
+            bound_lines(axes, results.get("bounds", {}).get(task.name, {}))
             axes.set(xlabel="samples on the task", ylabel="episode return", title=f"{task.name} ({config.profile})")
         figure.suptitle(
             "Fine-tuning the healthy model vs from scratch (dotted: retraining due; ticks: new weights)", fontsize=10

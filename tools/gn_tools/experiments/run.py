@@ -74,7 +74,14 @@ def execute_run(
     run_dir = out_dir / planned.name
     run_dir.mkdir(parents=True, exist_ok=True)
     params = {node: dict(values) for node, values in planned.params.items()}
-    params["gn_model"]["data_dir"] = str(run_dir / "model")
+    base = _base_run_config(config)
+    if planned.is_bound:  # a reference controller: nothing to learn, no model node
+        base = base.with_changes(
+            nodes=tuple(n for n in base.nodes if n != "gn_model"),
+            respawn=tuple(n for n in base.respawn if n != "gn_model"),
+        )
+    else:
+        params["gn_model"]["data_dir"] = str(run_dir / "model")
     init_weights = None
     if planned.init_from_robot is not None:
         init_weights = checkpoints[planned.init_from_robot][planned.model.label]
@@ -85,7 +92,7 @@ def execute_run(
         schedule = run_dir / "schedule.yaml"
         schedule.write_text(yaml.safe_dump([dict(f) for f in planned.faults], sort_keys=False))
     result = run_stack(
-        _base_run_config(config),
+        base,
         run_dir,
         schedule=schedule,
         record=True,

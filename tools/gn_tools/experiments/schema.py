@@ -3,7 +3,9 @@
 Experiment keys (``experiment:`` picks the kind; a key another kind uses is refused):
 
 - every kind: ``experiment``, ``description``, ``models`` (list of ``ARCH[:PRESET]``, e.g.
-  ``gn:paper``; no preset: the architecture's default), ``seed`` (of the simulator, the model and
+  ``gn:paper``; no preset: the architecture's default), ``bounds`` {methods, steps} (reference
+  controllers run beside the models in every cell: ``oracle`` MPC on the true physics, ``random``
+  actions; none by default), ``seed`` (of the simulator, the model and
   the planner), ``episode_steps``, ``planner`` {planner, candidates, horizon, iterations},
   ``train`` {steps, random_steps, train_every, epochs_per_update, learning_rate, batch_size}
   (0: the preset's), ``device`` (torch device of the model and the planner), ``run_config`` (the
@@ -66,6 +68,9 @@ Robot = Literal["half_cheetah", "ant"]
 ROBOTS: tuple[str, ...] = get_args(Robot)
 """The simulator's robots (``gn_robot.robots.ROBOTS``, checked again before any run)."""
 ARCHITECTURES = ("gn", "mlp")
+BoundMethod = Literal["oracle", "random"]
+BOUND_METHODS: tuple[str, ...] = get_args(BoundMethod)
+"""Reference controllers of :class:`BoundsSettings` (not models: nothing is trained for them)."""
 RESERVED_SIM_PARAMS = ("robot", "seed", "episode_steps", "mode")
 """Simulator parameters an experiment sets itself (a task may not)."""
 
@@ -187,6 +192,29 @@ Tasks = Annotated[
 
 
 # --- sections ------------------------------------------------------------------------------
+def _distinct_methods(methods: tuple[str, ...]) -> tuple[str, ...]:
+    if len(set(methods)) != len(methods):
+        raise ValueError(f"lists a method twice: {list(methods)}")
+    return methods
+
+
+@schema_dataclass(frozen=True, config=STRICT_KEYS)
+class BoundsSettings:
+    """Reference controllers that bound the models' returns in every cell (the paper's Figure 4 has both).
+
+    Per robot (learning_curve) or task (zero_shot, fine_tuning) and method, one run through the same
+    stack without a model node: ``oracle`` plans with the experiment's planner on the true MuJoCo
+    model (gn_mpc ``model: oracle``, which follows the injected faults), ``random`` sends uniform
+    random actions (gn_mpc ``random_steps`` = the run's steps)."""
+
+    methods: Annotated[
+        tuple[BoundMethod, ...], BeforeValidator(_comma_separated), AfterValidator(_distinct_methods)
+    ] = ()
+    """Any of ``oracle``, ``random``; () : no bound runs."""
+    steps: NonNegativeInt = 0
+    """Control steps of each bound run; 0: ``evaluate.steps`` (zero_shot), else one episode."""
+
+
 @schema_dataclass(frozen=True, config=STRICT_KEYS)
 class PlannerSettings:
     """The MPC's planner (``gn_mpc`` parameters of the same names)."""
@@ -267,6 +295,8 @@ class ExperimentFile:
     """Run the whole experiment once per seed (``seed_<s>/``) and report mean and 95 % interval; () : ``seed``."""
     episode_steps: PositiveInt = 1000
     planner: Annotated[PlannerSettings, Section] = Field(default_factory=PlannerSettings)
+    bounds: Annotated[BoundsSettings, Section] = Field(default_factory=BoundsSettings)
+    """Oracle / random reference runs beside the models (none by default)."""
     device: Annotated[StrictStr, Field(min_length=1)] = "cpu"
     run_config: StrictStr | None = None
     """Relative paths are relative to the experiment file."""
@@ -283,6 +313,11 @@ class ExperimentFile:
         problems = budget_problems("train", self.train, self.episode_steps)
         if len(set(self.seeds)) != len(self.seeds):
             problems.append(f"seeds must differ from each other, got {list(self.seeds)}")
+        if 0 < self.bounds.steps < self.episode_steps:
+            problems.append(
+                f"bounds.steps ({self.bounds.steps}) must be 0 or >= episode_steps ({self.episode_steps}): "
+                "no bound episode would complete"
+            )
         if self.train.random_steps >= self.train.steps:
             problems.append(
                 f"train.random_steps ({self.train.random_steps}) must be below train.steps ({self.train.steps})"

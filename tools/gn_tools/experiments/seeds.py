@@ -22,7 +22,15 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from gn_tools.experiments.config import ExperimentConfig
-from gn_tools.experiments.report import _pyplot, config_record, format_number, json_ready, save_figure, task_bars
+from gn_tools.experiments.report import (
+    _pyplot,
+    bound_lines,
+    config_record,
+    format_number,
+    json_ready,
+    save_figure,
+    task_bars,
+)
 from gn_tools.experiments.schema import ExperimentError
 from gn_tools.provenance import commit, machine
 
@@ -81,7 +89,24 @@ def _curve_rows(per_seed: Mapping[int, Mapping[str, Any]], pick: Callable[[Mappi
 
 
 def aggregate(config: ExperimentConfig, per_seed: Mapping[int, Mapping[str, Any]]) -> dict[str, Any]:
-    """The numbers across seeds from each seed's ``results.json`` ``results`` (see the module docstring)."""
+    """The numbers across seeds from each seed's ``results.json`` ``results`` (see the module docstring);
+    with bound methods also ``bounds``: per cell and method, the seeds' mean returns -> mean and interval."""
+    aggregated = _aggregate_models(config, per_seed)
+    if config.bounds.methods:
+        aggregated["bounds"] = {
+            cell: {
+                method: {
+                    **mean_interval(r["bounds"][cell][method]["mean_return"] for r in per_seed.values()),
+                    "by_seed": {seed: r["bounds"][cell][method]["mean_return"] for seed, r in per_seed.items()},
+                }
+                for method in config.bounds.methods
+            }
+            for cell, _, _ in config.bound_cells()
+        }
+    return aggregated
+
+
+def _aggregate_models(config: ExperimentConfig, per_seed: Mapping[int, Mapping[str, Any]]) -> dict[str, Any]:
     labels = [m.label for m in config.models]
     if config.kind == "learning_curve":
         return {
@@ -166,6 +191,18 @@ def table_markdown(config: ExperimentConfig, aggregated: Mapping[str, Any], head
                     cells = [_cell(aggregated["curves"][task.name][lb][key]["rows"][index]) for lb, key in columns]
                     lines.append(f"| {row['samples']} | " + " | ".join(cells) + " |")
             lines.append("")
+    if "bounds" in aggregated:
+        methods = list(config.bounds.methods)
+        lines += [
+            "",
+            f"Bounds (no model; {config.bound_steps} steps per run): oracle = the MPC on the true physics, "
+            "random = uniform random actions:",
+            "",
+            "| cell | " + " | ".join(methods) + " |",
+            "|---|" + "---:|" * len(methods),
+        ]
+        for cell, by_method in aggregated["bounds"].items():
+            lines.append(f"| {cell} | " + " | ".join(_cell(by_method[m]) for m in methods) + " |")
     return "\n".join(lines).rstrip() + "\n"
 
 
@@ -199,6 +236,7 @@ def write_plots(config: ExperimentConfig, aggregated: Mapping[str, Any], out: Pa
         figure, axes = plt.subplots(figsize=(8, 4.5))
         for label, curve in aggregated["curves"].items():
             band(axes, curve["rows"], label)
+        bound_lines(axes, aggregated.get("bounds", {}).get(config.robot, {}), "mean")
         axes.set(
             xlabel="samples (control steps)",
             ylabel="episode return",
@@ -213,10 +251,15 @@ def write_plots(config: ExperimentConfig, aggregated: Mapping[str, Any], out: Pa
             lambda task, label: (transfer[task][label]["mean"], transfer[task][label]["ci95"] or 0.0),
             "episode return (mean, 95 % CI; dots: seeds)",
             f"Zero-shot transfer, seeds {seeds}",
+            bounds={
+                task: {m: (stats["mean"], stats["ci95"] or 0.0) for m, stats in by_method.items()}
+                for task, by_method in aggregated.get("bounds", {}).items()
+            },
         )
         for label, xs in positions.items():
             for x, task in zip(xs, config.tasks):
-                values = transfer[task.name][label]["values"]
+                own = transfer[task.name].get(label) or aggregated.get("bounds", {}).get(task.name, {}).get(label)
+                values = own["values"] if own else []
                 axes.plot([x] * len(values), values, ".", color="k", markersize=4)
     else:
         count = len(config.tasks)
@@ -226,6 +269,7 @@ def write_plots(config: ExperimentConfig, aggregated: Mapping[str, Any], out: Pa
                 for key, style in (("fine_tuned", "-"), ("scratch", "--")):
                     if key in entry:
                         band(axes, entry[key]["rows"], f"{label} {key}", style)
+            bound_lines(axes, aggregated.get("bounds", {}).get(task.name, {}), "mean")
             axes.set(xlabel="samples on the task", ylabel="episode return", title=f"{task.name}, seeds {seeds}")
     save_figure(figure, out / name)
     return [name]
