@@ -269,13 +269,16 @@ BOUND_STYLES = {"oracle": ("tab:green", "--"), "random": ("0.4", ":")}
 
 
 def bound_lines(axes: Any, by_method: Mapping[str, Any], value_key: str = "mean_return") -> None:
-    """One horizontal line per bound method at its return (``by_method[method][value_key]``)."""
+    """One horizontal line per bound method at its return (``by_method[method][value_key]``), with its
+    95 % interval as a band when the stats have one (across seeds)."""
     for method, stats in by_method.items():
         value = stats.get(value_key)
         if value is None:
             continue
         color, style = BOUND_STYLES.get(method, ("k", "-."))
         axes.axhline(value, color=color, linestyle=style, linewidth=1.2, label=f"{method} (bound)")
+        if stats.get("ci95"):
+            axes.axhspan(value - stats["ci95"], value + stats["ci95"], color=color, alpha=0.1, linewidth=0)
 
 
 def _pyplot() -> Any:
