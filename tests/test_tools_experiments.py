@@ -148,6 +148,25 @@ def test_bounds_plan_one_run_per_cell_without_a_model(tmp_path: Path) -> None:
     assert blocks.params["gn_mpc"]["random_steps"] == 200
 
 
+def test_bounds_alone_need_no_model(tmp_path: Path) -> None:
+    """An experiment of bounds only (the oracle is costly: run it once per task, beside any models' outputs)."""
+    config = build_experiment(str(write(tmp_path, minimal("zero_shot", models=[], bounds={"methods": ["oracle"]}))))
+    assert [r.name for r in plan_runs(config, presets={})] == [
+        "bound_crippled_half_cheetah_oracle",
+        "bound_crippled_ant_oracle",
+    ]
+    from gn_tools.experiments.report import table_markdown, write_plots
+    from gn_tools.experiments.seeds import aggregate
+    from gn_tools.experiments.seeds import table_markdown as seeds_table
+
+    one = {"transfer": {t.name: {} for t in config.tasks}}
+    one["bounds"] = {t.name: {"oracle": {"mean_return": 7.0, "std_return": None, "episodes": 1}} for t in config.tasks}
+    assert "| crippled_ant | 7.0 (1) |" in table_markdown(config, one, ["# bounds only"])
+    assert write_plots(config, one, tmp_path) == ["zero_shot.png"]
+    across = aggregate(config, {0: one, 1: one})
+    assert "| crippled_ant | 7.0 ± 0.0 (2) |" in seeds_table(config, across, ["# bounds only"])
+
+
 def test_settings_without_bounds_are_recorded_as_before() -> None:
     """Outputs written before bounds existed must still resume: no bounds, no key in the settings."""
     from gn_tools.experiments.report import config_record
@@ -251,6 +270,7 @@ def test_scaling_and_settings() -> None:
         ("learning_curve", {"models": ["cnn"]}, "unknown architecture 'cnn'"),
         ("learning_curve", {"models": ["gn", "gn"]}, "lists a model twice"),
         ("learning_curve", {"models": []}, "at least one model"),
+        ("zero_shot", {"models": [], "bounds": {"methods": []}}, r"at least one model .*\(or bounds.methods a bound\)"),
         ("learning_curve", {"robot": "dog"}, "robot must be one of half_cheetah, ant"),
         ("learning_curve", {"train": {"steps": 1000, "random_steps": 1000, "train_every": 10}}, "below train.steps"),
         ("learning_curve", {"train": {"steps": 1000, "train_every": 2000}}, "never be"),

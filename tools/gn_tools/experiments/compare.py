@@ -32,7 +32,7 @@ from typing import Any
 from gn_tools.experiments.schema import ExperimentError
 from gn_tools.experiments.seeds import mean_interval, t_quantile
 
-IGNORED_SETTINGS = ("models", "seed", "seeds", "description", "source")
+IGNORED_SETTINGS = ("models", "bounds", "seed", "seeds", "description", "source")
 """Settings that may differ between the two sides (what runs, and where the definition came from)."""
 
 

@@ -181,7 +181,9 @@ def _cell(row: Mapping[str, Any]) -> str:
 def table_markdown(config: ExperimentConfig, results: Mapping[str, Any], header: Sequence[str]) -> str:
     """``table.md``: the experiment's table(s) with a few lines of context."""
     lines = [*header, ""]
-    if config.kind == "learning_curve":
+    if not config.models:
+        pass  # bounds only (their table follows)
+    elif config.kind == "learning_curve":
         curves = results["curves"]
         labels = list(curves)
         lines += [

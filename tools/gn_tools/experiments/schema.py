@@ -122,8 +122,6 @@ class ModelChoice:
 
 def _distinct_models(models: tuple[ModelChoice, ...]) -> tuple[ModelChoice, ...]:
     labels = [m.label for m in models]
-    if not labels:
-        raise ValueError("must list at least one model such as gn:paper")
     if len(set(labels)) != len(labels):
         raise ValueError(f"lists a model twice: {labels}")
     return models
@@ -311,6 +309,8 @@ class ExperimentFile:
     def problems(self) -> list[str]:
         """Rules across keys (the types and ranges are checked already)."""
         problems = budget_problems("train", self.train, self.episode_steps)
+        if not self.models and not self.bounds.methods:
+            problems.append("models must list at least one model such as gn:paper (or bounds.methods a bound)")
         if len(set(self.seeds)) != len(self.seeds):
             problems.append(f"seeds must differ from each other, got {list(self.seeds)}")
         if 0 < self.bounds.steps < self.episode_steps:

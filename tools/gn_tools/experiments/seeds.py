@@ -154,7 +154,9 @@ def table_markdown(config: ExperimentConfig, aggregated: Mapping[str, Any], head
         "",
     ]
     labels = [m.label for m in config.models]
-    if config.kind == "learning_curve":
+    if not labels:
+        pass  # bounds only (their table follows)
+    elif config.kind == "learning_curve":
         curves = aggregated["curves"]
         lines += [
             f"Episode return at sample checkpoints, {config.robot}:",
