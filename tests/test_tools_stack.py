@@ -143,3 +143,34 @@ def test_run_stack_end_to_end(tmp_path: Path) -> None:
     for name in ("gn_sim.log", "gn_model.log", "gn_mpc.log", "recorder.log", "fault_runner.log", "run.json"):
         assert (run_dir / name).is_file(), name
     assert "bag closed" in (run_dir / "recorder.log").read_text()
+
+
+def test_a_second_stack_on_the_same_domain_is_refused(tmp_path: Path, ros_context) -> None:  # noqa: ANN001
+    """Another simulator already publishing gn_sim/state here (another run on this machine): the run starts
+    no node, says why and how to avoid it, and leaves no process behind."""
+    import threading
+
+    import rclpy
+    from gn_interfaces.msg import RobotState
+    from rclpy.executors import SingleThreadedExecutor
+
+    node = rclpy.create_node("other_simulator")
+    publisher = node.create_publisher(RobotState, "gn_sim/state", 10)
+    node.create_timer(0.05, lambda: publisher.publish(RobotState()))
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    spinning = threading.Thread(target=executor.spin, daemon=True)
+    spinning.start()
+    config = tmp_path / "run.yaml"
+    config.write_text(yaml.safe_dump({"nodes": ["sim"], "stop_timeout": 5.0}))
+    try:
+        result = run_stack(config, tmp_path / "run", record=True, total_steps=20)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        spinning.join(5.0)
+    assert not result.ok and result.outcome.reason == "died"
+    assert "another simulator already publishes /gn_sim/state" in result.outcome.detail
+    assert "ROS_DOMAIN_ID" in result.outcome.detail
+    assert "gn_sim" not in result.pids  # nothing of this run touched the other one's topics
+    assert all(group_members(pid) == [] for pid in result.pids.values())

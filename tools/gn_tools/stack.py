@@ -56,6 +56,11 @@ from gn_tools.schedule import Schedule, load_schedule
 
 STATE_TIMEOUT_S = 180.0
 """How long run_stack waits for the tools to get the simulator's first state (start-up on a busy machine)."""
+OTHER_STACK_GRACE_S = 1.0
+"""Before starting the simulator, how long the started tools (subscribed to this namespace's
+``gn_sim/state``) get to discover a simulator that is already there: another run on the same
+ROS_DOMAIN_ID and namespace, whose states and actions would mix with this run's. Best effort: DDS
+discovery usually takes well under a second on localhost."""
 BAG_CATCH_UP_S = 10.0
 """How long a finished run waits for the recorder to have the last step's state before stopping the nodes."""
 RECORDER = "recorder"
@@ -167,6 +172,24 @@ def _wait_for_the_bag(launcher: Launcher, run_dir: Path, last_step: int) -> None
             f"WARNING: the recorder did not get the state of step {last_step} within {BAG_CATCH_UP_S:g} s; "
             "the analysis will count the steps it lacks as missing"
         )
+
+
+def _another_simulator(
+    launcher: Launcher, run_dir: Path, tools: list[ProcessSpec], namespace: str
+) -> Outcome | None:
+    """An outcome refusing the run if a tool got ``gn_sim/state`` before this run's simulator started."""
+    time.sleep(OTHER_STACK_GRACE_S)
+    if not any(state_file(run_dir, t.name).exists() for t in tools):
+        return None
+    topic = f"{normalize_namespace(namespace).rstrip('/')}/gn_sim/state"
+    return Outcome(
+        "died",
+        "gn_sim",
+        None,
+        f"another simulator already publishes {topic} on ROS_DOMAIN_ID={launcher.domain_id} (another run on "
+        "this machine?): its states and actions would mix with this run's, so this run did not start its "
+        "nodes; give it a free domain (ROS_DOMAIN_ID=N, or domain_id in the run config) or a namespace",
+    )
 
 
 def state_file(run_dir: Path, tool: str) -> Path:
@@ -362,6 +385,10 @@ def run_stack(
                 for index, spec in enumerate([*tools, *sim_first]):
                     if launcher.interrupted or outcome is not None:
                         break
+                    if spec.name == "gn_sim" and tools:
+                        outcome = _another_simulator(launcher, run_dir, tools, config.namespace)
+                        if outcome is not None:
+                            break
                     launcher.start(spec)
                     if spec.name == "gn_sim" and tools and index < len(tools) + len(sim_first) - 1:
                         # The controller starts only once every tool gets the simulator's states: in lockstep
