@@ -107,3 +107,16 @@ def test_a_model_pairs_with_a_bound_task_by_task(tmp_path: Path) -> None:
         path.write_text(json.dumps(data))
     (row,) = compare(Side.parse(f"{out}:gn-x"), Side.parse(f"{out}:oracle"))["rows"]
     assert row["cell"] == "task0, frozen" and row["a_minus_b"]["differences"] == [-7.0, -4.0]
+
+
+def test_live_fault_figures_are_cells(tmp_path: Path) -> None:
+    out = _write_experiment(tmp_path / "a", "fine_tuning", "gn-x", {0: [1.0], 1: [2.0]})
+    for seed, (steps, recovered) in ((0, (800, True)), (1, (None, False))):
+        path = out / f"seed_{seed}" / "results.json"
+        data = json.loads(path.read_text())
+        fault = {"pre_fault_return": 100.0 + seed, "lowest_return_after": 5.0, "steps_to_recover": steps}
+        data["results"]["curves"]["task"]["gn-x"]["fine_tuned"]["recovery"] = {**fault, "recovered": recovered}
+        path.write_text(json.dumps(data))
+    rows = {r["cell"]: r for r in compare(Side.parse(f"{out}:gn-x"), Side.parse(f"{out}:gn-x"))["rows"]}
+    assert rows["task, fine-tuned, live fault: pre-fault return"]["a"]["mean"] == pytest.approx(100.5)
+    assert rows["task, fine-tuned, live fault: steps to recover"]["a"]["n"] == 1  # seed 1 did not recover

@@ -555,3 +555,97 @@ def test_learning_curve_smoke_end_to_end(tmp_path: Path) -> None:
     with pytest.raises(ExperimentError, match="holds another experiment .*checkpoints"):
         run_experiment(other, out)
     assert (out / "results.json").read_text() == before
+
+
+def _record(name: str, role: str, model: str, task: str, episodes: list[tuple[int, float]], recovery: list) -> object:
+    from gn_tools.experiments.records import RunRecord
+
+    return RunRecord(
+        name=name,
+        role=role,
+        robot="half_cheetah",
+        model=model,
+        task=task,
+        run_dir="/nowhere",
+        steps_target=3000,
+        total_steps=3000,
+        wall_s=1.0,
+        episodes=[
+            {
+                "episode": i,
+                "start_step": end - 1000,
+                "end_step": end,
+                "steps": 1000,
+                "return": value,
+                "end": "truncated",
+                "complete": True,
+            }
+            for i, (end, value) in enumerate(episodes)
+        ],
+        complete_episodes=len(episodes),
+        mean_complete_return=None,
+        weights=[],
+        init_weights=None,
+        checkpoint=None,
+        faults=[],
+        mpc_weights_before_first_action=True,
+        policy_start_step=0,
+        parameters={},
+        phase_wall_s={},
+        recovery=recovery,
+    )
+
+
+def test_a_live_fault_reports_its_recovery_per_seed_and_across_seeds() -> None:
+    """fine_tuning on a task whose fault comes during the run (the demo's scenario): pre-fault return,
+    lowest after, steps to 80 %, in results, tables and the seed aggregate; recovered or not."""
+    from gn_tools.experiments.report import experiment_results, table_markdown
+    from gn_tools.experiments.seeds import aggregate
+    from gn_tools.experiments.seeds import table_markdown as seeds_table
+
+    config = build_experiment(
+        "fine_tuning", smoke=True, settings=["tasks=live_crippled_half_cheetah", "scratch=false", "seeds=[0, 1]"]
+    )
+    assert config.tasks[0].faults[0]["at_step"] == 2000
+    label = config.models[0].label
+    baseline = {"global_step": 0, "kind": "onset", "pre_fault_return": None, "recovered": None}
+
+    def results(recovered: bool, steps: int | None) -> dict:
+        live = {
+            "global_step": 2000,
+            "kind": "onset",
+            "changes": ["bthigh strength 1 -> 0"],
+            "pre_fault_return": 400.0,
+            "threshold": 320.0,
+            "lowest_return_after": 50.0 if recovered else 10.0,
+            "lowest_at_step": 3000,
+            "recovered": recovered,
+            "steps_to_recover": steps,
+            "status": "recovered" if recovered else "not recovered",
+        }
+        records = [
+            _record(
+                f"fine_tune_live_crippled_half_cheetah_{m.label}",
+                "fine_tune",
+                m.label,
+                "live_crippled_half_cheetah",
+                [(1000, 380.0), (2000, 400.0), (3000, 60.0)],
+                [baseline, live],
+            )
+            for m in config.models
+        ]
+        return experiment_results(config, records, {})
+
+    one = results(True, 1500)
+    entry = one["curves"]["live_crippled_half_cheetah"][label]["fine_tuned"]
+    assert entry["recovery"]["steps_to_recover"] == 1500  # the first onset with figures, not the one at step 0
+    assert (
+        "fault at step 2000 (bthigh strength 1 -> 0): windowed return before 400.0, lowest after 50.0, "
+        "back to 320.0 (80 %) after 1500 steps." in table_markdown(config, one, ["# live"])
+    )
+    across = aggregate(config, {0: one, 1: results(False, None)})
+    fault = across["curves"]["live_crippled_half_cheetah"][label]["fine_tuned"]["recovery"]
+    assert (fault["recovered"], fault["seeds"], fault["steps_to_recover"]["n"]) == (1, 2, 1)
+    assert fault["lowest_return_after"]["mean"] == 30.0 and fault["fault_step"] == [2000]
+    assert f"| {label} fine-tuned | 2000 | 400.0 ± 0.0 (2) | 30.0 ± " in seeds_table(config, across, ["# live"])
+    assert "| 1500.0 (1) | 1 of 2 |" in seeds_table(config, across, ["# live"])

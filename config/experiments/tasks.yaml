@@ -26,3 +26,8 @@ crippled_ant:
   faults:
     - {at_step: 0, service: cripple_joint, request: {joint: hip_1, strength: 0.0}, note: "leg 1 off"}
     - {at_step: 0, service: cripple_joint, request: {joint: ankle_1, strength: 0.0}, note: "leg 1 off"}
+live_crippled_half_cheetah:
+  robot: half_cheetah
+  description: the demo's scenario, a live fault; healthy for 2000 steps, then the back thigh without torque
+  faults:
+    - {at_step: 2000, service: cripple_joint, request: {joint: bthigh, strength: 0.0}, note: "back thigh off, live"}

@@ -95,6 +95,14 @@ def seed_cells(seed_results: Mapping[str, Any], kind: str, label: str) -> dict[s
                 curve = (by_model.get(label) or {}).get(regime)
                 for row in (curve or {}).get("rows", []):
                     cells[f"{task}, {regime.replace('_', '-')} at {row['samples']} samples"] = row.get("mean_return")
+                fault = (curve or {}).get("recovery")
+                if fault:  # a live fault: its figures are cells too (steps: only where it recovered)
+                    where = f"{task}, {regime.replace('_', '-')}, live fault"
+                    cells[f"{where}: pre-fault return"] = fault.get("pre_fault_return")
+                    cells[f"{where}: lowest return after"] = fault.get("lowest_return_after")
+                    cells[f"{where}: steps to recover"] = (
+                        fault.get("steps_to_recover") if fault.get("recovered") else None
+                    )
     else:
         raise ExperimentError(f"unknown experiment kind {kind!r}")
     return cells

@@ -22,6 +22,20 @@ CHECKPOINT_NAME = "checkpoint.pt"
 EPISODE_KEYS = ("episode", "start_step", "end_step", "steps", "return", "end", "complete")
 WEIGHTS_KEYS = ("global_step", "version", "dataset_size", "train_loss", "validation_loss")
 FAULT_KEYS = ("service", "request", "at_step", "sent_at_step", "answered_at_step", "success", "message")
+RECOVERY_KEYS = (
+    "global_step",
+    "kind",
+    "changes",
+    "pre_fault_return",
+    "threshold",
+    "lowest_return_after",
+    "lowest_at_step",
+    "recovered",
+    "steps_to_recover",
+    "status",
+)
+"""What a run's record keeps of each fault event of its analysis (:mod:`gn_tools.analysis`: the
+windowed return before it, the lowest after it, the steps to get back to 80 % of it)."""
 
 
 @dataclass(frozen=True)
@@ -66,6 +80,9 @@ class RunRecord:
     """Wall-clock seconds of each phase of the run (``run.json``): start, control, stop, analysis."""
     seed: int | None = None
     """The run's seed (of the simulator, the model and the planner)."""
+    recovery: list[dict[str, Any]] = field(default_factory=list)
+    """The analysis' fault events (:data:`RECOVERY_KEYS`): a fault during the run gets its pre-fault
+    return, lowest return after and steps to recover (a fault at step 0 gets none: no baseline)."""
     provenance: dict[str, Any] = field(default_factory=dict)
     """Where the run came from: ``commit`` (the repo's HEAD, ``+dirty`` with uncommitted changes),
     ``command`` (the experiment's command line), ``machine`` (host, platform, CPUs), ``finished``."""
@@ -196,4 +213,5 @@ def run_record(
         policy_start_step=policy_start_step(timing, bag) if timing else None,
         parameters=parameters,
         phase_wall_s={phase: round(seconds, 2) for phase, seconds in times.phases.items()},
+        recovery=[{k: event.get(k) for k in RECOVERY_KEYS} for event in summary.get("faults", [])],
     )

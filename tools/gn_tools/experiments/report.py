@@ -68,6 +68,15 @@ def _evaluation(record: RunRecord) -> dict[str, Any]:
     return {"run": record.name, **stats, "policy_start_step": record.policy_start_step, "excluded_episodes": excluded}
 
 
+def live_fault(record: RunRecord) -> dict[str, Any] | None:
+    """The recovery figures of the run's first fault onset that has them (a fault during the run, with a
+    full window of planned steps before it): pre-fault return, lowest after, steps to recover."""
+    for event in record.recovery:
+        if event.get("kind") == "onset" and event.get("pre_fault_return") is not None:
+            return dict(event)
+    return None
+
+
 def bound_results(config: ExperimentConfig, records: Sequence[RunRecord]) -> dict[str, Any]:
     """Per cell (robot or task) and bound method: the return statistics of its run's complete episodes."""
     by_name = {r.name: r for r in records}
@@ -140,6 +149,9 @@ def _model_results(
                         "weights_steps": [w["global_step"] for w in by_name[name].weights],
                         "policy_start_step": by_name[name].policy_start_step,
                     }
+                    recovered = live_fault(by_name[name])
+                    if recovered is not None:  # a live fault (a task whose fault comes during the run)
+                        entry[key]["recovery"] = recovered
             curves[task.name][model.label] = entry
     return {"checkpoints": checkpoints, "curves": curves, "healthy_training": healthy}
 
@@ -238,6 +250,20 @@ def table_markdown(config: ExperimentConfig, results: Mapping[str, Any], header:
             for index, samples in enumerate(results["checkpoints"]):
                 cells = [_cell(results["curves"][task.name][label][key]["rows"][index]) for label, key in columns]
                 lines.append(f"| {samples} | " + " | ".join(cells) + " |")
+            for label, key in columns:
+                fault = results["curves"][task.name][label][key].get("recovery")
+                if fault is not None:
+                    back = (
+                        f"back to {format_number(fault['threshold'])} (80 %) after {fault['steps_to_recover']} steps"
+                        if fault["recovered"]
+                        else fault["status"]
+                    )
+                    lines.append(
+                        f"\n{label} {key.replace('_', '-')}: fault at step {fault['global_step']} "
+                        f"({', '.join(fault.get('changes') or [])}): windowed return before "
+                        f"{format_number(fault['pre_fault_return'])}, lowest after "
+                        f"{format_number(fault['lowest_return_after'])}, {back}."
+                    )
             for label, key in columns:
                 start = results["curves"][task.name][label][key].get("policy_start_step")
                 if key == "fine_tuned" and start:

@@ -134,8 +134,33 @@ def _aggregate_models(config: ExperimentConfig, per_seed: Mapping[int, Mapping[s
                 rows = _curve_rows(per_seed, lambda r, k=key, label=label, t=task.name: r["curves"][t][label].get(k))
                 if rows:
                     entry[key] = {"rows": rows}
+                    faults = {
+                        seed: r["curves"][task.name][label][key]["recovery"]
+                        for seed, r in per_seed.items()
+                        if (r["curves"][task.name][label].get(key) or {}).get("recovery")
+                    }
+                    if faults:
+                        entry[key]["recovery"] = recovery_across_seeds(faults)
             curves[task.name][label] = entry
     return {"curves": curves}
+
+
+def recovery_across_seeds(faults: Mapping[int, Mapping[str, Any]]) -> dict[str, Any]:
+    """A live fault's figures over seeds: pre-fault and lowest return (mean, interval), steps to recover
+    over the seeds that recovered, and how many did (a seed that did not has no step count to average)."""
+    recovered = {seed: f for seed, f in faults.items() if f.get("recovered")}
+    return {
+        "fault_step": sorted({f["global_step"] for f in faults.values()}),
+        "pre_fault_return": mean_interval(f["pre_fault_return"] for f in faults.values()),
+        "lowest_return_after": mean_interval(f["lowest_return_after"] for f in faults.values()),
+        "steps_to_recover": mean_interval(f["steps_to_recover"] for f in recovered.values()),
+        "recovered": len(recovered),
+        "seeds": len(faults),
+        "by_seed": {
+            seed: {k: f.get(k) for k in ("pre_fault_return", "lowest_return_after", "steps_to_recover")}
+            for seed, f in faults.items()
+        },
+    }
 
 
 # --- report --------------------------------------------------------------------------------
@@ -192,6 +217,23 @@ def table_markdown(config: ExperimentConfig, aggregated: Mapping[str, Any], head
                 for index, row in enumerate(first):
                     cells = [_cell(aggregated["curves"][task.name][lb][key]["rows"][index]) for lb, key in columns]
                     lines.append(f"| {row['samples']} | " + " | ".join(cells) + " |")
+            live = [(lb, key) for lb, key in columns if "recovery" in aggregated["curves"][task.name][lb][key]]
+            if live:
+                lines += [
+                    "",
+                    f"{task.name}: the live fault (windowed returns over one episode's length; steps to 80 % of "
+                    "the pre-fault return, over the seeds that got back there):",
+                    "",
+                    "| run | fault at step | pre-fault return | lowest after | steps to recover | recovered |",
+                    "|---|---:|---:|---:|---:|---:|",
+                ]
+                for lb, key in live:
+                    fault = aggregated["curves"][task.name][lb][key]["recovery"]
+                    lines.append(
+                        f"| {lb} {key.replace('_', '-')} | {', '.join(map(str, fault['fault_step']))} | "
+                        f"{_cell(fault['pre_fault_return'])} | {_cell(fault['lowest_return_after'])} | "
+                        f"{_cell(fault['steps_to_recover'])} | {fault['recovered']} of {fault['seeds']} |"
+                    )
             lines.append("")
     if "bounds" in aggregated:
         methods = list(config.bounds.methods)
