@@ -120,3 +120,17 @@ def test_live_fault_figures_are_cells(tmp_path: Path) -> None:
     rows = {r["cell"]: r for r in compare(Side.parse(f"{out}:gn-x"), Side.parse(f"{out}:gn-x"))["rows"]}
     assert rows["task, fine-tuned, live fault: pre-fault return"]["a"]["mean"] == pytest.approx(100.5)
     assert rows["task, fine-tuned, live fault: steps to recover"]["a"]["n"] == 1  # seed 1 did not recover
+
+
+def test_plot_draws_each_sides_curve_and_refuses_what_has_none(tmp_path: Path) -> None:
+    a = _write_experiment(tmp_path / "a", "learning_curve", "gn-x", {0: [1.0, 2.0], 1: [3.0, 4.0]})
+    summary = json.loads((a / "results.json").read_text())
+    rows = [{"samples": 1000, "mean": 2.0, "ci95": 1.0, "n": 2, "values": [1.0, 3.0], "by_seed": {"0": 1.0, "1": 3.0}}]
+    summary["aggregate"] = {"curves": {"gn-x": {"rows": rows}}}
+    (a / "results.json").write_text(json.dumps(summary))
+    plot = tmp_path / "plots" / "versus.png"
+    assert main([f"{a}:gn-x", f"{a}:gn-x", "--plot", str(plot)]) == 0
+    assert plot.stat().st_size > 0
+    z = _write_experiment(tmp_path / "z", "zero_shot", "gn-x", {0: [1.0]})
+    assert main([f"{z}:gn-x", f"{z}:gn-x", "--plot", str(tmp_path / "none.png")]) == 2
+    assert not (tmp_path / "none.png").exists()

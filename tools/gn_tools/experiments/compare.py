@@ -1,6 +1,7 @@
 """Paired comparison of two methods across experiment outputs, seed by seed.
 
-``scripts/experiment_compare DIR_A:LABEL_A DIR_B:LABEL_B [--out FILE.md] [--json FILE.json]``
+``scripts/experiment_compare DIR_A:LABEL_A DIR_B:LABEL_B [--out FILE.md] [--json FILE.json] [--plot F.png
+[--also DIR:LABEL ...]]``
 
 Each side names a multi-seed experiment output (the ``--out`` of ``scripts/experiment --seeds``,
 or its ``results.json``) and one of its model labels (``gn-gn_decoders``, ``mlp-mlp``) or bound
@@ -224,6 +225,41 @@ def table_markdown(comparison: Mapping[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def curve_rows(side: Side) -> dict[str, list[dict[str, Any]]]:
+    """The across-seed curve rows of one side (``aggregate``): {panel title: rows}; learning_curve has one
+    panel, fine_tuning one per task and regime; zero_shot none."""
+    results = load_results(side.results_path)
+    curves = (results.get("aggregate") or {}).get("curves") or {}
+    if results["settings"]["kind"] == "learning_curve":
+        return {"learning curve": curves[side.label]["rows"]} if side.label in curves else {}
+    panels = {}
+    for task, by_model in curves.items():
+        for regime, curve in (by_model.get(side.label) or {}).items():
+            panels[f"{task}, {regime.replace('_', '-')}"] = curve["rows"]
+    return panels
+
+
+def write_plot(sides: Sequence[Side], path: Path) -> None:
+    """Each side's mean curve with its 95 % band and each seed (thin), one panel per curve of the experiment."""
+    from gn_tools.experiments.report import _pyplot, save_figure
+    from gn_tools.experiments.seeds import band
+
+    panels: dict[str, list[tuple[str, list[dict[str, Any]]]]] = {}
+    for side in sides:
+        for title, rows in curve_rows(side).items():
+            panels.setdefault(title, []).append((side.label, rows))
+    if not panels:
+        raise ExperimentError("nothing to plot: --plot draws the curves of learning_curve and fine_tuning outputs")
+    plt = _pyplot()
+    figure, axes_row = plt.subplots(1, len(panels), figsize=(7 * len(panels), 4.5), squeeze=False)
+    for axes, (title, curves) in zip(axes_row[0], panels.items()):
+        for label, rows in curves:
+            band(axes, [{**r, "by_seed": {int(k): v for k, v in r["by_seed"].items()}} for r in rows], label)
+        axes.set(xlabel="samples", ylabel="episode return", title=f"{title} (thin: each seed)")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_figure(figure, path)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="scripts/experiment_compare",
@@ -236,9 +272,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, help="also write the markdown table here")
     parser.add_argument("--json", type=Path, help="also write the comparison as JSON here")
     parser.add_argument("--allow-different-settings", action="store_true", help="list differing settings, go on")
+    parser.add_argument("--plot", type=Path, help="also draw both sides' curves (mean, 95 %% band, seeds) in this PNG")
+    parser.add_argument(
+        "--also", action="append", default=[], metavar="DIR:LABEL", help="another curve for --plot (repeatable)"
+    )
     args = parser.parse_args(argv)
     try:
         comparison = compare(Side.parse(args.a), Side.parse(args.b), args.allow_different_settings)
+        if args.plot:
+            write_plot([Side.parse(args.a), Side.parse(args.b), *map(Side.parse, args.also)], args.plot)
     except ExperimentError as error:
         print(f"[compare] ERROR: {error}", file=sys.stderr)
         return 2
