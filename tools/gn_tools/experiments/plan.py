@@ -135,21 +135,13 @@ def node_params(
             "seed": config.seed,
             "device": config.device,
         },
-        "gn_mpc": {
-            "model": "learned",
-            "planner": config.planner.planner,
-            "candidates": config.planner.candidates,
-            "horizon": config.planner.horizon,
-            "iterations": config.planner.iterations,
-            "seed": config.seed,
-            "device": config.device,
-        },
+        "gn_mpc": {"model": "learned", **planner_params(config)},
     }
 
 
-def bound_params(config: ExperimentConfig, method: str, robot: str, sim_params: Mapping[str, Any]) -> dict:
-    """Node parameters of a bound run (no ``gn_model``): the oracle MPC or random actions throughout."""
-    mpc = {
+def planner_params(config: ExperimentConfig) -> dict[str, Any]:
+    """``gn_mpc`` parameters every controller of the experiment shares: the planner, the seed, the device."""
+    return {
         "planner": config.planner.planner,
         "candidates": config.planner.candidates,
         "horizon": config.planner.horizon,
@@ -157,6 +149,11 @@ def bound_params(config: ExperimentConfig, method: str, robot: str, sim_params: 
         "seed": config.seed,
         "device": config.device,
     }
+
+
+def bound_params(config: ExperimentConfig, method: str, robot: str, sim_params: Mapping[str, Any]) -> dict:
+    """Node parameters of a bound run (no ``gn_model``): the oracle MPC or random actions throughout."""
+    mpc = planner_params(config)
     if method == "oracle":
         mpc.update(model="oracle", random_steps=0)
     else:  # every step a uniform random action (the learned model is never asked)
