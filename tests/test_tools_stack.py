@@ -172,5 +172,7 @@ def test_a_second_stack_on_the_same_domain_is_refused(tmp_path: Path, ros_contex
     assert not result.ok and result.outcome.reason == "died"
     assert "another simulator already publishes /gn_sim/state" in result.outcome.detail
     assert "ROS_DOMAIN_ID" in result.outcome.detail
-    assert "gn_sim" not in result.pids  # nothing of this run touched the other one's topics
+    # nothing of this run touched the other one's topics: no simulator, and no fault runner (it would have
+    # sent its schedule to the other simulator)
+    assert "gn_sim" not in result.pids and "fault_runner" not in result.pids and "recorder" in result.pids
     assert all(group_members(pid) == [] for pid in result.pids.values())

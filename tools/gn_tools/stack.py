@@ -57,10 +57,12 @@ from gn_tools.schedule import Schedule, load_schedule
 STATE_TIMEOUT_S = 180.0
 """How long run_stack waits for the tools to get the simulator's first state (start-up on a busy machine)."""
 OTHER_STACK_GRACE_S = 1.0
-"""Before starting the simulator, how long the started tools (subscribed to this namespace's
-``gn_sim/state``) get to discover a simulator that is already there: another run on the same
-ROS_DOMAIN_ID and namespace, whose states and actions would mix with this run's. Best effort: DDS
-discovery usually takes well under a second on localhost."""
+"""How long the first started tool (the recorder; without one, the fault runner), subscribed to this
+namespace's ``gn_sim/state``, gets to discover a simulator that is already there before the next
+process starts: another run on the same ROS_DOMAIN_ID and namespace, whose states and actions would
+mix with this run's. With a recorder the check comes before the fault runner, which sends its
+schedule to the first simulator it hears; without one, that may already have happened. Best effort:
+DDS discovery usually takes well under a second on localhost."""
 BAG_CATCH_UP_S = 10.0
 """How long a finished run waits for the recorder to have the last step's state before stopping the nodes."""
 RECORDER = "recorder"
@@ -382,14 +384,21 @@ def run_stack(
                 for spec in tools:
                     state_file(run_dir, spec.name).unlink(missing_ok=True)
                 sim_first = sorted(nodes, key=lambda spec: spec.name != "gn_sim")  # stable: the rest keep their order
+                started_tools: list[ProcessSpec] = []
+                checked = False
                 for index, spec in enumerate([*tools, *sim_first]):
                     if launcher.interrupted or outcome is not None:
                         break
-                    if spec.name == "gn_sim" and tools:
-                        outcome = _another_simulator(launcher, run_dir, tools, config.namespace)
+                    if started_tools and not checked and spec.name in (FAULT_RUNNER, "gn_sim"):
+                        # Before the fault runner (it sends its schedule at the first state it sees) when the
+                        # recorder came first, else before the simulator: is another simulator here already?
+                        checked = True
+                        outcome = _another_simulator(launcher, run_dir, started_tools, config.namespace)
                         if outcome is not None:
                             break
                     launcher.start(spec)
+                    if spec in tools:
+                        started_tools.append(spec)
                     if spec.name == "gn_sim" and tools and index < len(tools) + len(sim_first) - 1:
                         # The controller starts only once every tool gets the simulator's states: in lockstep
                         # mode nothing is stepped before, so the fault runner and the bag count every step.
