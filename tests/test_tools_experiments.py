@@ -596,7 +596,7 @@ def _record(name: str, role: str, model: str, task: str, episodes: list[tuple[in
     )
 
 
-def test_a_live_fault_reports_its_recovery_per_seed_and_across_seeds() -> None:
+def test_a_live_fault_reports_its_recovery_per_seed_and_across_seeds(tmp_path: Path) -> None:
     """fine_tuning on a task whose fault comes during the run (the demo's scenario): pre-fault return,
     lowest after, steps to 80 %, in results, tables and the seed aggregate; recovered or not."""
     from gn_tools.experiments.report import experiment_results, table_markdown
@@ -649,3 +649,10 @@ def test_a_live_fault_reports_its_recovery_per_seed_and_across_seeds() -> None:
     assert fault["lowest_return_after"]["mean"] == 30.0 and fault["fault_step"] == [2000]
     assert f"| {label} fine-tuned | 2000 | 400.0 ± 0.0 (2) | 30.0 ± " in seeds_table(config, across, ["# live"])
     assert "| 1500.0 (1) | 1 of 2 |" in seeds_table(config, across, ["# live"])
+    from gn_tools.experiments.report import _pyplot, fault_lines
+    from gn_tools.experiments.seeds import write_plots
+
+    assert write_plots(config, across, tmp_path) == ["fine_tuning.png"]  # the fault drawn at its step
+    figure, axes = _pyplot().subplots()
+    fault_lines(axes, config.tasks[0])
+    assert [line.get_xdata()[0] for line in axes.get_lines()] == [2000]

@@ -292,6 +292,12 @@ def table_markdown(config: ExperimentConfig, results: Mapping[str, Any], header:
     return "\n".join(lines).rstrip() + "\n"
 
 
+def fault_lines(axes: Any, task: Any) -> None:
+    """A vertical line at each step where the task's fault schedule strikes during the run (step > 0)."""
+    for index, step in enumerate(sorted({int(f["at_step"]) for f in task.faults if int(f["at_step"]) > 0})):
+        axes.axvline(step, color="tab:red", linestyle="-.", linewidth=1.2, label="fault" if index == 0 else None)
+
+
 BOUND_STYLES = {"oracle": ("tab:green", "--"), "random": ("0.4", ":")}
 """Colour and line style of each bound method's horizontal line."""
 
@@ -423,6 +429,7 @@ def write_plots(config: ExperimentConfig, results: Mapping[str, Any], out_dir: P
             if config.adapt is not None:
                 for k in range(config.adapt.train_every, config.adapt.steps + 1, config.adapt.train_every):
                     axes.axvline(k, color="0.6", linestyle=":", linewidth=0.8)
+            fault_lines(axes, task)
             bound_lines(axes, results.get("bounds", {}).get(task.name, {}))
             axes.set(xlabel="samples on the task", ylabel="episode return", title=f"{task.name} ({config.profile})")
         figure.suptitle(

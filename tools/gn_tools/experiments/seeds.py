@@ -26,6 +26,7 @@ from gn_tools.experiments.report import (
     _pyplot,
     bound_lines,
     config_record,
+    fault_lines,
     format_number,
     json_ready,
     save_figure,
@@ -313,6 +314,7 @@ def write_plots(config: ExperimentConfig, aggregated: Mapping[str, Any], out: Pa
                 for key, style in (("fine_tuned", "-"), ("scratch", "--")):
                     if key in entry:
                         band(axes, entry[key]["rows"], f"{label} {key}", style)
+            fault_lines(axes, task)
             bound_lines(axes, aggregated.get("bounds", {}).get(task.name, {}), "mean")
             axes.set(xlabel="samples on the task", ylabel="episode return", title=f"{task.name}, seeds {seeds}")
     save_figure(figure, out / name)
