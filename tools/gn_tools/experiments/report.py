@@ -273,23 +273,30 @@ def table_markdown(config: ExperimentConfig, results: Mapping[str, Any], header:
                     )
             lines.append("")
     if "bounds" in results:
-        methods = list(config.bounds.methods)
-        lines += [
-            "",
-            f"Bounds (no model; {config.bound_steps} steps per run; mean ± sd of the complete episodes (n)): "
-            "oracle = the MPC on the true physics, random = uniform random actions:",
-            "",
-            "| cell | " + " | ".join(methods) + " |",
-            "|---|" + "---:|" * len(methods),
-        ]
-        for cell, by_method in results["bounds"].items():
-            cells = []
-            for method in methods:
-                stats = by_method[method]
-                spread = f" ± {format_number(stats['std_return'])}" if stats["std_return"] is not None else ""
-                cells.append(f"{format_number(stats['mean_return'])}{spread} ({stats['episodes']})")
-            lines.append(f"| {cell} | " + " | ".join(cells) + " |")
+        lines += bounds_table(config, results["bounds"], _run_statistics, "mean ± sd of the complete episodes (n)")
     return "\n".join(lines).rstrip() + "\n"
+
+
+def _run_statistics(stats: Mapping[str, Any]) -> str:
+    """One run's cell: mean ± sd of its complete episodes (n)."""
+    spread = f" ± {format_number(stats['std_return'])}" if stats["std_return"] is not None else ""
+    return f"{format_number(stats['mean_return'])}{spread} ({stats['episodes']})"
+
+
+def bounds_table(config: ExperimentConfig, bounds: Mapping[str, Mapping[str, Any]], cell: Any, what: str) -> list[str]:
+    """The bounds' table lines: a row per cell (robot or task), a column per method; ``cell(stats) -> str``."""
+    methods = list(config.bounds.methods)
+    lines = [
+        "",
+        f"Bounds (no model; {config.bound_steps} steps per run; {what}): oracle = the MPC on the true "
+        "physics, random = uniform random actions:",
+        "",
+        "| cell | " + " | ".join(methods) + " |",
+        "|---|" + "---:|" * len(methods),
+    ]
+    return lines + [
+        f"| {name} | " + " | ".join(cell(by_method[m]) for m in methods) + " |" for name, by_method in bounds.items()
+    ]
 
 
 def fault_lines(axes: Any, task: Any) -> None:

@@ -25,6 +25,7 @@ from gn_tools.experiments.config import ExperimentConfig
 from gn_tools.experiments.report import (
     _pyplot,
     bound_lines,
+    bounds_table,
     config_record,
     fault_lines,
     format_number,
@@ -237,17 +238,7 @@ def table_markdown(config: ExperimentConfig, aggregated: Mapping[str, Any], head
                     )
             lines.append("")
     if "bounds" in aggregated:
-        methods = list(config.bounds.methods)
-        lines += [
-            "",
-            f"Bounds (no model; {config.bound_steps} steps per run): oracle = the MPC on the true physics, "
-            "random = uniform random actions:",
-            "",
-            "| cell | " + " | ".join(methods) + " |",
-            "|---|" + "---:|" * len(methods),
-        ]
-        for cell, by_method in aggregated["bounds"].items():
-            lines.append(f"| {cell} | " + " | ".join(_cell(by_method[m]) for m in methods) + " |")
+        lines += bounds_table(config, aggregated["bounds"], _cell, "mean over seeds ± 95 % half-width (n)")
     return "\n".join(lines).rstrip() + "\n"
 
 
