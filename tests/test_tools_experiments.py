@@ -604,7 +604,9 @@ def test_a_live_fault_reports_its_recovery_per_seed_and_across_seeds(tmp_path: P
     from gn_tools.experiments.seeds import table_markdown as seeds_table
 
     config = build_experiment(
-        "fine_tuning", smoke=True, settings=["tasks=live_crippled_half_cheetah", "scratch=false", "seeds=[0, 1]"]
+        "fine_tuning",
+        smoke=True,
+        settings=["tasks=live_crippled_half_cheetah", "adapt.steps=4000", "scratch=false", "seeds=[0, 1]"],
     )
     assert config.tasks[0].faults[0]["at_step"] == 2000
     label = config.models[0].label

@@ -24,9 +24,13 @@ train:
   learning_rate: 0.0               # 0: the preset's
   batch_size: 0                    # 0: the preset's
 checkpoints: 10                    # table rows: every 10k samples
+policy:                            # model-free policies among models (trpo, nervenet): trained for train.steps
+  eval_episodes: 3                 # deterministic episodes per checkpoint's evaluation
+  n_steps: 0                       # samples per TRPO update; 0: train_policy's 1024
 smoke:                             # --smoke: the same procedure in 1-2 minutes on 2 cores, with the repo's
   models: [gn:gn_best, mlp:mlp]    # presets (the paper GN trains 20x slower; the first training pays a torch warm-up)
   episode_steps: 50
   planner: {candidates: 32, horizon: 4}
   train: {steps: 2000, random_steps: 100, train_every: 100, epochs_per_update: 1}  # first training: ~10 s
   checkpoints: 4
+  policy: {eval_episodes: 1, n_steps: 250}

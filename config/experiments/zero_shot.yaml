@@ -18,9 +18,14 @@ train:                             # healthy training run per robot and model (=
   epochs_per_update: 0
 evaluate:
   steps: 5000                      # per task and model: 5 episodes (the paper does not say how many)
+policy:                            # the model-free policies among models (trpo, nervenet): train_policy's training
+  samples: 100000                  # the paper trains every algorithm for 100k samples; --scale leaves this alone
+  eval_every: 10000
+  eval_episodes: 3
 smoke:                             # --smoke: the same procedure, small (the repo's presets: faster)
   models: [gn:gn_best, mlp:mlp]
   episode_steps: 50
   planner: {candidates: 32, horizon: 4}
   train: {steps: 2500, random_steps: 100, train_every: 100, epochs_per_update: 1}  # the first training: ~10 s
   evaluate: {steps: 100}
+  policy: {samples: 512, eval_every: 256, eval_episodes: 1, n_steps: 256}

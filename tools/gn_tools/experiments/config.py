@@ -29,6 +29,7 @@ from gn_tools.experiments.schema import (
     ModelChoice,
     OnlineBudget,
     PlannerSettings,
+    PolicySettings,
     Task,
     TrainBudget,
     ZeroShotFile,
@@ -70,6 +71,8 @@ class ExperimentConfig:
     """The MPC's planner."""
     bounds: BoundsSettings = BoundsSettings()
     """Reference controllers (oracle MPC, random actions) run beside the models in every cell."""
+    policy: PolicySettings = PolicySettings()
+    """Training of the model-free policies among ``models`` (``trpo``, ``nervenet``)."""
     seed: int = 0
     """``seed`` of the simulator, the model and the planner."""
     seeds: tuple[int, ...] = ()
@@ -104,6 +107,11 @@ class ExperimentConfig:
         if self.kind == "fine_tuning" and self.adapt is not None:
             return self.adapt.steps
         return self.train.steps
+
+    @property
+    def policies(self) -> tuple[ModelChoice, ...]:
+        """The model-free policies among :attr:`models`."""
+        return tuple(m for m in self.models if m.is_policy)
 
     @property
     def robots(self) -> tuple[str, ...]:
@@ -192,6 +200,7 @@ def parse_experiment(
         episode_steps=validated.episode_steps,
         planner=validated.planner,
         bounds=validated.bounds,
+        policy=validated.policy,
         seed=validated.seed,
         seeds=tuple(validated.seeds),
         device=validated.device,

@@ -27,7 +27,11 @@ FROZEN_TRAIN_EVERY = 10**9
 ROLES = ("learn", "train", "evaluate", "fine_tune", "scratch", "bound")
 """learn: learning_curve's online run; train: healthy run for a later experiment step; evaluate:
 frozen run; fine_tune: from the healthy checkpoint on a task; scratch: from nothing on a task;
-bound: a reference controller (oracle MPC, random actions), no model."""
+bound: a reference controller (oracle MPC, random actions), no model. A model-free policy's learn / train
+run is its training by :mod:`gn_tools.train_policy` (outside the stack); its evaluate runs go through the
+stack with gn_policy."""
+POLICY_TRAINING = "train_policy"
+"""The ``params`` key of a policy's training run: :class:`gn_tools.train_policy.TrainingRun` fields."""
 
 
 # --- presets (gn_model.presets: ROS-free, but it imports torch, so only when needed) --------
@@ -66,7 +70,18 @@ def preset_training(model: ModelChoice) -> PresetTraining:
 def check_against_packages(config: ExperimentConfig) -> None:
     """Model presets, the planner and the robots against the installed packages (before any run)."""
     for model in config.models:
-        preset_training(model)
+        if not model.is_policy:
+            preset_training(model)
+    if config.policies:
+        try:
+            import sb3_contrib  # noqa: F401
+
+            import gn_policy.checkpoint  # noqa: F401
+        except ImportError as error:
+            raise ExperimentError(
+                f"the policies ({', '.join(m.label for m in config.policies)}) need gn_policy and sb3-contrib "
+                f"({error}): run scripts/setup, source scripts/env.sh"
+            ) from None
     from gn_mpc.planners import PLANNERS
     from gn_robot.robots import ROBOTS as SIM_ROBOTS
 
@@ -105,6 +120,19 @@ class PlannedRun:
     def is_bound(self) -> bool:
         """A reference controller's run: no model node, ``model.label`` is the method (oracle, random)."""
         return self.role == "bound"
+
+    @property
+    def is_policy_training(self) -> bool:
+        """A model-free policy's training (train_policy, outside the stack; ``params``: :data:`POLICY_TRAINING`)."""
+        return self.model.is_policy and self.role in ("learn", "train")
+
+    @property
+    def seed(self) -> int | None:
+        """The run's seed (of the simulator, the model and the planner, or of the policy's training)."""
+        for node in ("gn_sim", POLICY_TRAINING):
+            if "seed" in self.params.get(node, {}):
+                return self.params[node]["seed"]
+        return None
 
     @property
     def produces_checkpoint(self) -> bool:
@@ -161,6 +189,33 @@ def bound_params(config: ExperimentConfig, method: str, robot: str, sim_params: 
     return {"gn_sim": simulator_params(config, robot, sim_params), "gn_mpc": mpc}
 
 
+def policy_training_params(config: ExperimentConfig, model: ModelChoice, robot: str) -> dict[str, Any]:
+    """A policy's training run (:class:`gn_tools.train_policy.TrainingRun` fields but ``out``): learning_curve
+    trains for ``train.steps`` and evaluates at every checkpoint, the other kinds for ``policy.samples``."""
+    if config.kind == "learning_curve":
+        samples, eval_every = config.train.steps, max(1, config.train.steps // config.checkpoints)
+    else:
+        samples, eval_every = config.policy.samples, config.policy.eval_every
+    return {
+        "algorithm": model.architecture,
+        "robot": robot,
+        "samples": samples,
+        "seed": config.seed,
+        "eval_every": eval_every,
+        "eval_episodes": config.policy.eval_episodes,
+        "episode_steps": config.episode_steps,
+        "n_steps": config.policy.n_steps,
+    }
+
+
+def policy_params(config: ExperimentConfig, robot: str, sim_params: Mapping[str, Any]) -> dict[str, dict[str, Any]]:
+    """Node parameters of a policy's evaluation through the stack (its ``checkpoint`` is set when it starts)."""
+    return {
+        "gn_sim": simulator_params(config, robot, sim_params),
+        "gn_policy": {"deterministic": True, "seed": config.seed},
+    }
+
+
 def training_params(budget: OnlineBudget, preset: PresetTraining, finetune: bool) -> dict[str, Any]:
     """``gn_model`` training parameters: the budget's, else the preset's (train or finetune) values."""
     if finetune:  # the node knows only the preset's training values: the finetune ones are set here
@@ -184,7 +239,7 @@ def plan_runs(
     """Every run, in order. ``available``: robot -> model label -> checkpoint already there (no
     healthy run for those); ``presets``: model label -> its preset's training (default: looked up)."""
     available = available or {}
-    presets = presets or {m.label: preset_training(m) for m in config.models}
+    presets = presets or {m.label: preset_training(m) for m in config.models if not m.is_policy}
     runs: list[PlannedRun] = []
 
     def params(
@@ -201,6 +256,19 @@ def plan_runs(
             if config.kind != "learning_curve" and model.label in available.get(robot, {}):
                 continue
             role = "learn" if config.kind == "learning_curve" else "train"
+            if model.is_policy:
+                training_run = policy_training_params(config, model, robot)
+                runs.append(
+                    PlannedRun(
+                        f"{role}_{robot}_{model.label}",
+                        role,
+                        robot,
+                        model,
+                        training_run["samples"],
+                        {POLICY_TRAINING: training_run},
+                    )
+                )
+                continue
             training = {"train_every": train.train_every, **training_params(train, presets[model.label], False)}
             runs.append(
                 PlannedRun(
@@ -222,6 +290,21 @@ def plan_runs(
             )
     for task in config.tasks:
         for model in config.models:
+            if config.kind == "zero_shot" and model.is_policy:
+                runs.append(
+                    PlannedRun(
+                        f"evaluate_{task.name}_{model.label}",
+                        "evaluate",
+                        task.robot,
+                        model,
+                        config.evaluate_steps,
+                        policy_params(config, task.robot, task.sim_params),
+                        task.name,
+                        task.faults,
+                        task.robot,
+                    )
+                )
+                continue
             if config.kind == "zero_shot":
                 frozen = {"train_every": FROZEN_TRAIN_EVERY, "epochs_per_update": 1}
                 runs.append(
@@ -275,11 +358,25 @@ def plan_runs(
     return runs
 
 
+SEED_FIELD = "{seed}"
+"""In a ``--reuse`` path: replaced by the seed of the experiment being run (one directory per seed)."""
+
+
+def expand_reuse(path: Path | str, seed: int) -> Path:
+    """``--reuse DIR`` with :data:`SEED_FIELD` replaced by ``seed``."""
+    return Path(str(path).replace(SEED_FIELD, str(seed)))
+
+
 def reused_checkpoints(outputs: Iterable[Path | str]) -> dict[str, dict[str, str]]:
-    """robot -> model label -> checkpoint, from earlier experiment outputs' ``results.json``."""
+    """robot -> model label -> checkpoint, from earlier experiment outputs' ``results.json`` or
+    ``scripts/train_policy`` run directories (``result.json``: the policy's algorithm is its label)."""
     found: dict[str, dict[str, str]] = {}
     for output in outputs:
         path = Path(output)
+        if path.is_dir() and not (path / "results.json").exists() and (path / "result.json").exists():
+            policy = _policy_checkpoint(path)
+            found.setdefault(policy[0], {})[policy[1]] = policy[2]
+            continue
         results_file = path / "results.json" if path.is_dir() else path
         try:
             results = json.loads(results_file.read_text())
@@ -293,8 +390,36 @@ def reused_checkpoints(outputs: Iterable[Path | str]) -> dict[str, dict[str, str
     return found
 
 
+def _policy_checkpoint(run_dir: Path) -> tuple[str, str, str]:
+    """(robot, algorithm, checkpoint) of a finished ``scripts/train_policy`` run; ExperimentError if it is not one."""
+    try:
+        result = json.loads((run_dir / "result.json").read_text())
+        robot, algorithm = str(result["robot"]), str(result["algorithm"])
+    except (OSError, json.JSONDecodeError, KeyError, TypeError) as error:
+        raise ExperimentError(f"--reuse {run_dir}: not a scripts/train_policy run ({error})") from None
+    if result.get("init") or result.get("faults"):
+        raise ExperimentError(f"--reuse {run_dir}: a fine-tuned policy (init or faults), not a healthy one")
+    checkpoint = run_dir / "checkpoint.pt"
+    if not checkpoint.is_file():
+        raise ExperimentError(f"--reuse {run_dir}: its checkpoint {checkpoint} is missing")
+    return robot, algorithm, str(checkpoint)
+
+
 def describe_run(planned: PlannedRun) -> str:
     """One line: what a run is and its key parameters."""
+    if planned.is_policy_training:
+        run = planned.params[POLICY_TRAINING]
+        return (
+            f"{planned.name}: {planned.robot}, {planned.model.label} policy trained by train_policy (outside the "
+            f"stack), {run['samples']} samples, evaluated every {run['eval_every']} ({run['eval_episodes']} episodes)"
+        )
+    if planned.model.is_policy:
+        extra = {k: v for k, v in planned.params["gn_sim"].items() if k in ("terrain", "terrain_seed")}
+        faults = f", {len(planned.faults)} fault(s)" if planned.faults else ""
+        return (
+            f"{planned.name}: {planned.task}, frozen healthy {planned.model.label} policy (gn_policy, mean actions), "
+            f"{planned.steps} steps{faults}" + (f", sim {extra}" if extra else "")
+        )
     extra = {k: v for k, v in planned.params["gn_sim"].items() if k in ("terrain", "terrain_seed")}
     faults = f", {len(planned.faults)} fault(s) at step(s) {sorted({f['at_step'] for f in planned.faults})}"
     if planned.is_bound:

@@ -86,6 +86,9 @@ class RunRecord:
     provenance: dict[str, Any] = field(default_factory=dict)
     """Where the run came from: ``commit`` (the repo's HEAD, ``+dirty`` with uncommitted changes),
     ``command`` (the experiment's command line), ``machine`` (host, platform, CPUs), ``finished``."""
+    evaluations: list[dict[str, Any]] = field(default_factory=list)
+    """A policy's training run (train_policy, no stack, no episodes above): every evaluation of the
+    policy as it trained, ``samples``, ``returns`` (deterministic episodes, fixed reset seeds), ``mean_return``."""
 
 
 @dataclass(frozen=True)
@@ -186,11 +189,15 @@ def run_record(
     bag: Path | None,
     init_weights: str | None,
     parameters: dict[str, dict[str, Any]],
+    policy: bool = False,
 ) -> RunRecord:
-    """The record of a finished run from its analysis ``summary`` and the files in ``run_dir``."""
+    """The record of a finished run from its analysis ``summary`` and the files in ``run_dir``.
+
+    ``policy``: gn_policy drove the simulator with the checkpoint ``init_weights``; the node loads it
+    before it subscribes to anything, so it acted on it from the first step (policy start step 0)."""
     checkpoint = run_dir / "model" / CHECKPOINT_NAME
     times = read_run_times(run_dir)
-    from_checkpoint = init_weights is not None
+    from_checkpoint = init_weights is not None and not policy
     timing = mpc_weights_timing(run_dir / "gn_mpc.log") if from_checkpoint else None
     return RunRecord(
         name=name,
@@ -210,8 +217,47 @@ def run_record(
         checkpoint=str(checkpoint) if checkpoint.is_file() else None,
         faults=read_fault_log(run_dir / "faults.jsonl"),
         mpc_weights_before_first_action=timing.weights_before_first_action if timing else None,
-        policy_start_step=policy_start_step(timing, bag) if timing else None,
+        policy_start_step=policy_start_step(timing, bag) if timing else (0 if policy else None),
         parameters=parameters,
         phase_wall_s={phase: round(seconds, 2) for phase, seconds in times.phases.items()},
         recovery=[{k: event.get(k) for k in RECOVERY_KEYS} for event in summary.get("faults", [])],
+    )
+
+
+def policy_training_record(
+    name: str,
+    role: str,
+    robot: str,
+    label: str,
+    run_dir: Path,
+    result: Mapping[str, Any],
+    parameters: dict[str, dict[str, Any]],
+) -> RunRecord:
+    """The record of a policy's training run from train_policy's ``result`` (its ``result.json``)."""
+    checkpoint = run_dir / "checkpoint.pt"
+    return RunRecord(
+        name=name,
+        role=role,
+        robot=robot,
+        model=label,
+        task=None,
+        run_dir=str(run_dir),
+        steps_target=int(result["samples_requested"]),
+        total_steps=int(result["samples"]),
+        wall_s=float(result["wall_s"]),
+        episodes=[],
+        complete_episodes=0,
+        mean_complete_return=None,
+        weights=[],
+        init_weights=None,
+        checkpoint=str(checkpoint) if checkpoint.is_file() else None,
+        faults=[],
+        mpc_weights_before_first_action=None,
+        policy_start_step=None,
+        parameters=parameters,
+        phase_wall_s={"train": float(result["train_wall_s"]), "evaluate": float(result["eval_wall_s"])},
+        evaluations=[
+            {"samples": int(e["samples"]), "mean_return": float(e["mean_return"]), "returns": list(e["returns"])}
+            for e in result["evaluations"]
+        ],
     )

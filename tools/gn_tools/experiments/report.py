@@ -10,6 +10,11 @@ Definitions (the analysis summary's episodes of each run, :mod:`gn_tools.experim
 - **zero-shot statistics**: mean and sample standard deviation of the complete episodes that
   start at or after the run's policy start step (0 when the MPC planned on the weights from its
   first step, as ``wait_for_weights`` makes it).
+- a **model-free policy** (trpo, nervenet) trains outside the stack (:mod:`gn_tools.train_policy`):
+  its return at checkpoint c_i is the mean over the deterministic evaluation episodes of the first
+  evaluation at or after c_i samples (evaluations fall on its update boundaries: ``evaluated_at``);
+  its healthy return (zero_shot) is its last evaluation's. Its zero-shot runs go through the stack
+  like the models' and are read the same way.
 """
 
 from __future__ import annotations
@@ -62,10 +67,60 @@ def policy_episodes(episodes: Iterable[Mapping[str, Any]], start_step: int | Non
 
 
 def _evaluation(record: RunRecord) -> dict[str, Any]:
-    """Zero-shot statistics of a frozen run: the episodes planned on the weights from their start."""
+    """Zero-shot statistics of a frozen run: the episodes planned on the weights from their start (and the
+    recovery figures when the task's fault strikes during the run)."""
     stats = return_statistics(policy_episodes(record.episodes, record.policy_start_step))
     excluded = record.complete_episodes - stats["episodes"]
-    return {"run": record.name, **stats, "policy_start_step": record.policy_start_step, "excluded_episodes": excluded}
+    entry = {"run": record.name, **stats, "policy_start_step": record.policy_start_step, "excluded_episodes": excluded}
+    recovered = live_fault(record)
+    if recovered is not None:
+        entry["recovery"] = recovered
+    return entry
+
+
+def evaluation_rows(evaluations: Sequence[Mapping[str, Any]], checkpoints: Sequence[int]) -> list[dict[str, Any]]:
+    """A policy's curve: per checkpoint c_i the first evaluation at or after c_i samples (module docstring)."""
+    rows = []
+    for checkpoint in checkpoints:
+        found = next((e for e in evaluations if e["samples"] >= checkpoint), None)
+        rows.append(
+            {
+                "samples": checkpoint,
+                "mean_return": found["mean_return"] if found else None,
+                "episodes": len(found["returns"]) if found else 0,
+                "evaluated_at": found["samples"] if found else None,
+            }
+        )
+    return rows
+
+
+def _curve(record: RunRecord, checkpoints: Sequence[int]) -> dict[str, Any]:
+    """A learning run's curve entry: rows per checkpoint, every point, the steps new weights came at."""
+    if record.evaluations:  # a policy's training: its evaluations
+        return {
+            "run": record.name,
+            "rows": evaluation_rows(record.evaluations, checkpoints),
+            "points": [(e["samples"], e["mean_return"]) for e in record.evaluations],
+            "weights_steps": [],
+        }
+    return {
+        "run": record.name,
+        "rows": binned_returns(record.episodes, checkpoints),
+        "points": complete_returns(record.episodes),
+        "weights_steps": [w["global_step"] for w in record.weights],
+    }
+
+
+def _healthy(record: RunRecord) -> dict[str, Any]:
+    """The return of a healthy training run: its complete episodes, or a policy's last evaluation."""
+    if record.evaluations:
+        last = record.evaluations[-1]
+        return {
+            "run": record.name,
+            **return_statistics({"complete": True, "end_step": last["samples"], "return": r} for r in last["returns"]),
+            "samples": last["samples"],
+        }
+    return {"run": record.name, **return_statistics(record.episodes)}
 
 
 def live_fault(record: RunRecord) -> dict[str, Any] | None:
@@ -107,20 +162,12 @@ def _model_results(
     if config.kind == "learning_curve":
         return {
             "checkpoints": checkpoints,
-            "curves": {
-                m.label: {
-                    "run": f"learn_{config.robot}_{m.label}",
-                    "rows": binned_returns(by_name[f"learn_{config.robot}_{m.label}"].episodes, checkpoints),
-                    "points": complete_returns(by_name[f"learn_{config.robot}_{m.label}"].episodes),
-                    "weights_steps": [w["global_step"] for w in by_name[f"learn_{config.robot}_{m.label}"].weights],
-                }
-                for m in config.models
-            },
+            "curves": {m.label: _curve(by_name[f"learn_{config.robot}_{m.label}"], checkpoints) for m in config.models},
         }
     healthy = {
         robot: {
             m.label: (
-                {"run": f"train_{robot}_{m.label}", **return_statistics(by_name[f"train_{robot}_{m.label}"].episodes)}
+                _healthy(by_name[f"train_{robot}_{m.label}"])
                 if f"train_{robot}_{m.label}" in by_name
                 else {"reused": reused.get(robot, {}).get(m.label)}
             )
@@ -175,6 +222,8 @@ def config_record(config: ExperimentConfig) -> dict[str, Any]:
     record = asdict(config)
     if not config.bounds.methods:  # as before bounds existed: outputs from then still resume
         del record["bounds"]
+    if not config.policies:  # likewise for the policies' training settings
+        del record["policy"]
     record["models"] = [m.label for m in config.models]
     record["tasks"] = [asdict(t) for t in config.tasks]
     return json_ready(record)
@@ -188,6 +237,20 @@ def format_number(value: float | None, digits: int = 1) -> str:
 
 def _cell(row: Mapping[str, Any]) -> str:
     return f"{format_number(row['mean_return'])} ({row['episodes']})" if row["episodes"] else "-"
+
+
+def recovery_line(name: str, fault: Mapping[str, Any]) -> str:
+    """One sentence on a live fault's recovery figures (:func:`live_fault`)."""
+    back = (
+        f"back to {format_number(fault['threshold'])} (80 %) after {fault['steps_to_recover']} steps"
+        if fault["recovered"]
+        else fault["status"]
+    )
+    return (
+        f"{name}: fault at step {fault['global_step']} ({', '.join(fault.get('changes') or [])}): windowed return "
+        f"before {format_number(fault['pre_fault_return'])}, lowest after "
+        f"{format_number(fault['lowest_return_after'])}, {back}."
+    )
 
 
 def table_markdown(config: ExperimentConfig, results: Mapping[str, Any], header: Sequence[str]) -> str:
@@ -208,10 +271,17 @@ def table_markdown(config: ExperimentConfig, results: Mapping[str, Any], header:
         for index, samples in enumerate(results["checkpoints"]):
             cells = [_cell(curves[label]["rows"][index]) for label in labels]
             lines.append(f"| {samples} | " + " | ".join(cells) + " |")
+        if config.policies:
+            lines += [
+                "",
+                f"{', '.join(m.label for m in config.policies)}: trained outside the stack (train_policy); the "
+                "mean of the deterministic evaluation episodes (n) at the first update boundary at or after the "
+                "checkpoint (results.json: evaluated_at).",
+            ]
     elif config.kind == "zero_shot":
         labels = [m.label for m in config.models]
         lines += [
-            "Zero-shot return (frozen healthy model; mean ± sd of the complete episodes (n)):",
+            "Zero-shot return (frozen healthy model or policy; mean ± sd of the complete episodes (n)):",
             "",
             "| task | robot | " + " | ".join(labels) + " |",
             "|---|---|" + "---:|" * len(labels),
@@ -232,6 +302,13 @@ def table_markdown(config: ExperimentConfig, results: Mapping[str, Any], header:
                 cells.append(f"{format_number(stats['mean_return'])}{spread} ({stats['episodes']}){mark}")
             lines.append(f"| {task.name} | {task.robot} | " + " | ".join(cells) + " |")
         lines += ["", *notes] if notes else []
+        recoveries = [
+            recovery_line(f"{task.name} {label}", results["transfer"][task.name][label]["recovery"])
+            for task in config.tasks
+            for label in labels
+            if "recovery" in results["transfer"][task.name][label]
+        ]
+        lines += ["", "Live faults (frozen: nothing retrains):", *recoveries] if recoveries else []
     else:
         for task in config.tasks:
             columns = [
@@ -253,17 +330,7 @@ def table_markdown(config: ExperimentConfig, results: Mapping[str, Any], header:
             for label, key in columns:
                 fault = results["curves"][task.name][label][key].get("recovery")
                 if fault is not None:
-                    back = (
-                        f"back to {format_number(fault['threshold'])} (80 %) after {fault['steps_to_recover']} steps"
-                        if fault["recovered"]
-                        else fault["status"]
-                    )
-                    lines.append(
-                        f"\n{label} {key.replace('_', '-')}: fault at step {fault['global_step']} "
-                        f"({', '.join(fault.get('changes') or [])}): windowed return before "
-                        f"{format_number(fault['pre_fault_return'])}, lowest after "
-                        f"{format_number(fault['lowest_return_after'])}, {back}."
-                    )
+                    lines.append("\n" + recovery_line(f"{label} {key.replace('_', '-')}", fault))
             for label, key in columns:
                 start = results["curves"][task.name][label][key].get("policy_start_step")
                 if key == "fine_tuned" and start:

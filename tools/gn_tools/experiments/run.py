@@ -28,15 +28,18 @@ from typing import Any, TextIO
 
 import yaml
 
+from gn_tools.contract import controller_nodes
 from gn_tools.experiments.config import ExperimentConfig
 from gn_tools.experiments.plan import (
+    POLICY_TRAINING,
     PlannedRun,
     check_against_packages,
     describe_run,
+    expand_reuse,
     plan_runs,
     reused_checkpoints,
 )
-from gn_tools.experiments.records import RunRecord, run_record
+from gn_tools.experiments.records import RunRecord, policy_training_record, run_record
 from gn_tools.experiments.report import config_record, experiment_results, format_number, json_ready, write_report
 from gn_tools.experiments.schema import ExperimentError
 from gn_tools.params import Override
@@ -74,16 +77,22 @@ def execute_run(
     run_dir = out_dir / planned.name
     run_dir.mkdir(parents=True, exist_ok=True)
     params = {node: dict(values) for node, values in planned.params.items()}
+    if planned.is_policy_training:
+        return train_policy_run(planned, run_dir, console)
     base = _base_run_config(config)
-    if planned.is_bound:  # a reference controller: nothing to learn, no model node
+    init_weights = None
+    if planned.model.is_policy:  # a frozen policy drives the simulator: no model node, no MPC
+        base = base.with_changes(controller="policy", nodes=controller_nodes("policy"), respawn=())
+        init_weights = checkpoints[planned.robot][planned.model.label]
+        params["gn_policy"]["checkpoint"] = init_weights
+    elif planned.is_bound:  # a reference controller: nothing to learn, no model node
         base = base.with_changes(
             nodes=tuple(n for n in base.nodes if n != "gn_model"),
             respawn=tuple(n for n in base.respawn if n != "gn_model"),
         )
     else:
         params["gn_model"]["data_dir"] = str(run_dir / "model")
-    init_weights = None
-    if planned.init_from_robot is not None:
+    if planned.init_from_robot is not None and not planned.model.is_policy:
         init_weights = checkpoints[planned.init_from_robot][planned.model.label]
         params["gn_model"]["init_weights"] = init_weights
         params["gn_mpc"]["wait_for_weights"] = True  # no random actions before the initial weights arrive
@@ -121,6 +130,36 @@ def execute_run(
         bag=result.bag,
         init_weights=init_weights,
         parameters=params,
+        policy=planned.model.is_policy,
+    )
+
+
+def train_policy_run(planned: PlannedRun, run_dir: Path, console: TextIO) -> RunRecord:
+    """A model-free policy's training run: :func:`gn_tools.train_policy.train` in this process, into ``run_dir``
+    (``checkpoint.pt``, ``result.json``, ``evaluations.jsonl``, sb3's logs)."""
+    from gn_tools.train_policy import TrainingRun, train
+
+    settings = dict(planned.params[POLICY_TRAINING])
+    n_steps = settings.pop("n_steps", 0)
+    run = TrainingRun(
+        out=run_dir,
+        progress=False,
+        trpo_overrides={"n_steps": n_steps} if n_steps else {},
+        **settings,
+    )
+    print(f"[experiment] training the {run.algorithm} policy: {run.samples} samples, outside the stack", file=console)
+    try:
+        result = train(run, command=f"gn_tools.experiments {planned.name}")
+    except (ValueError, OSError) as error:
+        raise ExperimentError(f"run {planned.name}: the policy's training failed: {error}") from None
+    return policy_training_record(
+        planned.name,
+        planned.role,
+        planned.robot,
+        planned.model.label,
+        run_dir,
+        result,
+        {POLICY_TRAINING: dict(planned.params[POLICY_TRAINING])},
     )
 
 
@@ -165,8 +204,7 @@ def _set_aside_incomplete(run_dir: Path, say: Callable[[str], None]) -> None:
 
 def run_cell(planned: PlannedRun) -> str:
     """What a run is, in the progress display: its role, method, task and seed."""
-    seed = planned.params.get("gn_sim", {}).get("seed")
-    return f"{planned.role} · {planned.model.label} · {planned.task or planned.robot} · seed {seed}"
+    return f"{planned.role} · {planned.model.label} · {planned.task or planned.robot} · seed {planned.seed}"
 
 
 def _warnings(planned: PlannedRun, record: RunRecord) -> list[str]:
@@ -213,7 +251,7 @@ def run_experiment(
     reuse = list(reuse)
     if reuse and config.kind == "learning_curve":
         raise ExperimentError("learning_curve trains its models from scratch: --reuse is for zero_shot and fine_tuning")
-    reused = reused_checkpoints(reuse)
+    reused = reused_checkpoints(expand_reuse(path, config.seed) for path in reuse)
     check_against_packages(config)
     runs = plan_runs(config, reused)
     out = Path(out_dir) if out_dir is not None else timestamped(OUTPUT_DIR, f"{config.kind}_")
@@ -303,12 +341,12 @@ def run_experiment(
                 record = execute_run(planned, config, out, checkpoints, console)
             record = dataclasses.replace(
                 record,
-                seed=planned.params.get("gn_sim", {}).get("seed"),
+                seed=planned.seed,
                 provenance={**provenance, "finished": time.strftime("%Y-%m-%d %H:%M:%S")},
             )
             records.append(record)
             if planned.produces_checkpoint and record.checkpoint is None:
-                if planned.role == "learn":
+                if planned.role == "learn" and not planned.model.is_policy:
                     say(f"WARNING: {planned.name}: no training finished within {planned.steps} steps (no weights)")
                 else:
                     raise ExperimentError(
@@ -318,6 +356,14 @@ def run_experiment(
             if planned.produces_checkpoint and record.checkpoint is not None:
                 checkpoints.setdefault(planned.robot, {})[planned.model.label] = record.checkpoint
             phases = ", ".join(f"{phase} {seconds:.0f} s" for phase, seconds in record.phase_wall_s.items())
+            if record.evaluations:
+                last = record.evaluations[-1]
+                say(
+                    f"run {planned.name} done in {record.wall_s:.0f} s ({phases}): {record.total_steps} samples, "
+                    f"last evaluation {format_number(last['mean_return'])} at {last['samples']}"
+                )
+                write()
+                continue
             say(
                 f"run {planned.name} done in {record.wall_s:.0f} s ({phases}): {record.total_steps} steps, "
                 f"{record.complete_episodes} complete episodes, mean return "

@@ -3,7 +3,9 @@
 Experiment keys (``experiment:`` picks the kind; a key another kind uses is refused):
 
 - every kind: ``experiment``, ``description``, ``models`` (list of ``ARCH[:PRESET]``, e.g.
-  ``gn:paper``; no preset: the architecture's default), ``bounds`` {methods, steps} (reference
+  ``gn:paper``; no preset: the architecture's default; or a model-free policy, ``trpo`` or
+  ``nervenet``), ``policy`` {samples, eval_every, eval_episodes, n_steps} (how the model-free
+  policies are trained: ``scripts/train_policy``'s settings), ``bounds`` {methods, steps} (reference
   controllers run beside the models in every cell: ``oracle`` MPC on the true physics, ``random``
   actions; none by default), ``seed`` (of the simulator, the model and
   the planner), ``episode_steps``, ``planner`` {planner, candidates, horizon, iterations},
@@ -68,6 +70,10 @@ Robot = Literal["half_cheetah", "ant"]
 ROBOTS: tuple[str, ...] = get_args(Robot)
 """The simulator's robots (``gn_robot.robots.ROBOTS``, checked again before any run)."""
 ARCHITECTURES = ("gn", "mlp")
+"""Forward models (trained online by gn_model, planned on by gn_mpc)."""
+POLICY_ALGORITHMS = ("trpo", "nervenet")
+"""Model-free baselines (trained by :mod:`gn_tools.train_policy`, run by gn_policy): ``trpo`` is the
+paper's TRPO with an MLP policy, ``nervenet`` the graph-network policy."""
 BoundMethod = Literal["oracle", "random"]
 BOUND_METHODS: tuple[str, ...] = get_args(BoundMethod)
 """Reference controllers of :class:`BoundsSettings` (not models: nothing is trained for them)."""
@@ -95,26 +101,36 @@ def _comma_separated(value: Any) -> Any:
 # --- values --------------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
 class ModelChoice:
-    """One forward model of the comparison."""
+    """One method of the comparison: a forward model (+ MPC) or a model-free policy."""
 
     architecture: str
-    """``gn`` or ``mlp`` (``model.architecture``)."""
+    """``gn`` or ``mlp`` (``model.architecture``), or a policy algorithm of :data:`POLICY_ALGORITHMS`."""
     preset: str = ""
-    """``model.preset``; '' : the architecture's default (gn_best / mlp)."""
+    """``model.preset``; '' : the architecture's default (gn_best / mlp); always '' for a policy."""
 
     @property
     def label(self) -> str:
-        """Name in tables, plots and run names: ``gn-paper``, or ``gn`` for the default preset."""
+        """Name in tables, plots and run names: ``gn-paper``, or ``gn`` for the default preset; ``trpo``."""
         return f"{self.architecture}-{self.preset}" if self.preset else self.architecture
+
+    @property
+    def is_policy(self) -> bool:
+        """A model-free policy: trained by train_policy, no model node, no MPC."""
+        return self.architecture in POLICY_ALGORITHMS
 
     @classmethod
     def parse(cls, text: Any) -> ModelChoice:
-        """``gn``, ``gn:paper``, ``mlp:mlp_paper``; ValueError naming the valid architectures."""
+        """``gn``, ``gn:paper``, ``mlp:mlp_paper``, ``trpo``; ValueError naming the valid choices."""
         if not isinstance(text, str):
-            raise ValueError(f"a model is 'ARCH[:PRESET]' such as gn:paper, got {text!r}")
+            raise ValueError(f"a model is 'ARCH[:PRESET]' such as gn:paper, or trpo / nervenet, got {text!r}")
         architecture, _, preset = text.strip().partition(":")
+        if architecture in POLICY_ALGORITHMS:
+            if preset:
+                raise ValueError(f"{text!r}: a policy ({architecture}) has no preset; write {architecture}")
+            return cls(architecture)
         if architecture not in ARCHITECTURES:
-            raise ValueError(f"unknown architecture {architecture!r} in {text!r}; valid: {', '.join(ARCHITECTURES)}")
+            valid = ", ".join(ARCHITECTURES + POLICY_ALGORITHMS)
+            raise ValueError(f"unknown architecture {architecture!r} in {text!r}; valid: {valid}")
         if not re.fullmatch(r"[A-Za-z0-9_]*", preset):
             raise ValueError(f"preset {preset!r} in {text!r} must be a plain name such as paper")
         return cls(architecture, preset)
@@ -214,6 +230,27 @@ class BoundsSettings:
 
 
 @schema_dataclass(frozen=True, config=STRICT_KEYS)
+class PolicySettings:
+    """How the model-free policies (``trpo``, ``nervenet``) are trained (:mod:`gn_tools.train_policy`).
+
+    learning_curve trains each policy for ``train.steps`` samples like the models, evaluated at every
+    checkpoint; zero_shot trains the healthy policy for ``samples`` (model-free methods need many
+    more samples than the models: the budget is theirs, and ``--scale`` / ``--steps`` leave it as it
+    is), unless ``--reuse`` gives a trained one. Training runs outside the ROS stack, on the same
+    simulator core (:class:`gn_tools.policy_env.SimulatorEnv`); every evaluation of a frozen policy
+    on a task runs through the stack (gn_sim + gn_policy)."""
+
+    samples: PositiveInt = 100_000
+    """zero_shot: samples of the healthy policy's training."""
+    eval_every: PositiveInt = 10_000
+    """zero_shot: samples between two evaluations of the healthy policy (learning_curve: every checkpoint)."""
+    eval_episodes: PositiveInt = 3
+    """Deterministic episodes per evaluation (fixed reset seeds)."""
+    n_steps: NonNegativeInt = 0
+    """Samples per TRPO update; 0: train_policy's default (1024). Evaluations fall on update boundaries."""
+
+
+@schema_dataclass(frozen=True, config=STRICT_KEYS)
 class PlannerSettings:
     """The MPC's planner (``gn_mpc`` parameters of the same names)."""
 
@@ -295,6 +332,8 @@ class ExperimentFile:
     planner: Annotated[PlannerSettings, Section] = Field(default_factory=PlannerSettings)
     bounds: Annotated[BoundsSettings, Section] = Field(default_factory=BoundsSettings)
     """Oracle / random reference runs beside the models (none by default)."""
+    policy: Annotated[PolicySettings, Section] = Field(default_factory=PolicySettings)
+    """Training of the model-free policies among ``models``."""
     device: Annotated[StrictStr, Field(min_length=1)] = "cpu"
     run_config: StrictStr | None = None
     """Relative paths are relative to the experiment file."""
@@ -332,6 +371,17 @@ class ExperimentFile:
         return self
 
 
+def late_fault_problems(tasks: tuple[Task, ...], key: str, steps: int) -> list[str]:
+    """Faults that a task's run of ``steps`` control steps would never reach."""
+    return [
+        f"task {task.name}: its fault at step {fault['at_step']} comes at or after {key} ({steps}): it would never "
+        f"act (raise {key})"
+        for task in tasks
+        for fault in task.faults
+        if int(fault.get("at_step", 0)) >= steps
+    ]
+
+
 def checkpoint_problems(checkpoints: int, curve_steps: int) -> list[str]:
     if not 1 <= checkpoints <= curve_steps:
         return [f"checkpoints must be in [1, {curve_steps}] (the curve's samples), got {checkpoints}"]
@@ -366,7 +416,7 @@ class ZeroShotFile(ExperimentFile):
                 f"evaluate.steps ({self.evaluate.steps}) must be >= episode_steps ({self.episode_steps}): "
                 "no evaluation episode would complete"
             )
-        return problems
+        return problems + late_fault_problems(self.tasks, "evaluate.steps", self.evaluate.steps)
 
 
 @schema_dataclass(frozen=True, config=STRICT_KEYS, kw_only=True)
@@ -385,6 +435,13 @@ class FineTuningFile(ExperimentFile):
 
     def problems(self) -> list[str]:
         problems = [*super().problems(), *budget_problems("adapt", self.adapt, self.episode_steps)]
+        policies = [m.label for m in self.models if m.is_policy]
+        if policies:
+            problems.append(
+                f"fine_tuning does not run model-free policies ({', '.join(policies)}): fine-tune one with "
+                "scripts/train_policy --init CHECKPOINT --faults SCHEDULE; zero_shot evaluates them on every task"
+            )
+        problems += late_fault_problems(self.tasks, "adapt.steps", self.adapt.steps)
         return problems + checkpoint_problems(self.checkpoints, self.curve_steps)
 
 

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from gn_tools.experiments.config import ExperimentConfig
+from gn_tools.experiments.plan import expand_reuse
 from gn_tools.experiments.report import (
     _pyplot,
     bound_lines,
@@ -118,15 +119,17 @@ def _aggregate_models(config: ExperimentConfig, per_seed: Mapping[int, Mapping[s
             }
         }
     if config.kind == "zero_shot":
-        return {
-            "transfer": {
-                task.name: {
-                    label: mean_interval(r["transfer"][task.name][label]["mean_return"] for r in per_seed.values())
-                    for label in labels
-                }
-                for task in config.tasks
-            }
-        }
+        transfer: dict[str, Any] = {}
+        for task in config.tasks:
+            transfer[task.name] = {}
+            for label in labels:
+                entries = {seed: r["transfer"][task.name][label] for seed, r in per_seed.items()}
+                cell = mean_interval(e["mean_return"] for e in entries.values())
+                faults = {seed: e["recovery"] for seed, e in entries.items() if e.get("recovery")}
+                if faults:  # a live fault on a frozen model or policy
+                    cell["recovery"] = recovery_across_seeds(faults)
+                transfer[task.name][label] = cell
+        return {"transfer": transfer}
     curves: dict[str, Any] = {}
     for task in config.tasks:
         curves[task.name] = {}
@@ -197,7 +200,7 @@ def table_markdown(config: ExperimentConfig, aggregated: Mapping[str, Any], head
             )
     elif config.kind == "zero_shot":
         lines += [
-            "Zero-shot return of the frozen healthy model:",
+            "Zero-shot return of the frozen healthy model or policy:",
             "",
             "| task | robot | " + " | ".join(labels) + " |",
             "|---|---|" + "---:|" * len(labels),
@@ -205,6 +208,15 @@ def table_markdown(config: ExperimentConfig, aggregated: Mapping[str, Any], head
         for task in config.tasks:
             cells = [_cell(aggregated["transfer"][task.name][label]) for label in labels]
             lines.append(f"| {task.name} | {task.robot} | " + " | ".join(cells) + " |")
+        for task in config.tasks:  # a fault during a frozen run: nothing retrains, the recovery is the method's own
+            lines += _recovery_table(
+                task.name,
+                [
+                    (f"{label} frozen", aggregated["transfer"][task.name][label]["recovery"])
+                    for label in labels
+                    if "recovery" in aggregated["transfer"][task.name][label]
+                ],
+            )
     else:
         for task in config.tasks:
             columns = [(lb, key) for lb, entry in aggregated["curves"][task.name].items() for key in entry]
@@ -219,27 +231,39 @@ def table_markdown(config: ExperimentConfig, aggregated: Mapping[str, Any], head
                 for index, row in enumerate(first):
                     cells = [_cell(aggregated["curves"][task.name][lb][key]["rows"][index]) for lb, key in columns]
                     lines.append(f"| {row['samples']} | " + " | ".join(cells) + " |")
-            live = [(lb, key) for lb, key in columns if "recovery" in aggregated["curves"][task.name][lb][key]]
-            if live:
-                lines += [
-                    "",
-                    f"{task.name}: the live fault (windowed returns over one episode's length; steps to 80 % of "
-                    "the pre-fault return, over the seeds that got back there):",
-                    "",
-                    "| run | fault at step | pre-fault return | lowest after | steps to recover | recovered |",
-                    "|---|---:|---:|---:|---:|---:|",
-                ]
-                for lb, key in live:
-                    fault = aggregated["curves"][task.name][lb][key]["recovery"]
-                    lines.append(
-                        f"| {lb} {key.replace('_', '-')} | {', '.join(map(str, fault['fault_step']))} | "
-                        f"{_cell(fault['pre_fault_return'])} | {_cell(fault['lowest_return_after'])} | "
-                        f"{_cell(fault['steps_to_recover'])} | {fault['recovered']} of {fault['seeds']} |"
-                    )
+            lines += _recovery_table(
+                task.name,
+                [
+                    (f"{lb} {key.replace('_', '-')}", aggregated["curves"][task.name][lb][key]["recovery"])
+                    for lb, key in columns
+                    if "recovery" in aggregated["curves"][task.name][lb][key]
+                ],
+            )
             lines.append("")
     if "bounds" in aggregated:
         lines += bounds_table(config, aggregated["bounds"], _cell, "mean over seeds ± 95 % half-width (n)")
     return "\n".join(lines).rstrip() + "\n"
+
+
+def _recovery_table(task: str, runs: Sequence[tuple[str, Mapping[str, Any]]]) -> list[str]:
+    """The live-fault table of one task: per run, the figures across seeds (:func:`recovery_across_seeds`)."""
+    if not runs:
+        return []
+    lines = [
+        "",
+        f"{task}: the live fault (windowed returns over one episode's length; steps to 80 % of "
+        "the pre-fault return, over the seeds that got back there):",
+        "",
+        "| run | fault at step | pre-fault return | lowest after | steps to recover | recovered |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for name, fault in runs:
+        lines.append(
+            f"| {name} | {', '.join(map(str, fault['fault_step']))} | "
+            f"{_cell(fault['pre_fault_return'])} | {_cell(fault['lowest_return_after'])} | "
+            f"{_cell(fault['steps_to_recover'])} | {fault['recovered']} of {fault['seeds']} |"
+        )
+    return lines
 
 
 def band(axes: Any, rows: Sequence[Mapping[str, Any]], label: str, style: str = "-") -> None:
@@ -400,9 +424,10 @@ def run_seeds(
 
 
 def _seed_reuse(reuse: Sequence[Path | str], seed: int) -> list[Path]:
-    """``--reuse DIR`` of a seeded experiment: its ``seed_<s>`` for this seed; a single-seed output as it is."""
+    """``--reuse DIR`` of a seeded experiment: its ``seed_<s>`` for this seed; a single-seed output as it is;
+    ``{seed}`` in DIR replaced by the seed (``--reuse 'runs/policy/trpo_s{seed}'``)."""
     chosen = []
-    for path in map(Path, reuse):
+    for path in (expand_reuse(p, seed) for p in reuse):
         own = seed_dir(path, seed)
         chosen.append(own if (own / "results.json").exists() else path)
     return chosen
