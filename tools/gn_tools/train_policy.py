@@ -77,6 +77,9 @@ class TrainingRun:
     """Show sb3's progress bar."""
     trpo_overrides: dict[str, Any] = field(default_factory=dict)
     """TRPOConfig fields given on the command line."""
+    sim_params: dict[str, Any] = field(default_factory=dict)
+    """Further :class:`gn_sim.config.SimConfig` fields of the training and evaluation envs (e.g. ``terrain:
+    blocks``, ``terrain_seed``), as a task of ``scripts/experiment`` sets them."""
 
 
 def git_commit() -> dict[str, Any]:
@@ -94,14 +97,17 @@ def git_commit() -> dict[str, Any]:
         return {"commit": None, "dirty": None}
 
 
-def evaluate(act: Any, robot: str, faults: list, episodes: int, episode_steps: int) -> list[float]:
+def evaluate(
+    act: Any, robot: str, faults: list, episodes: int, episode_steps: int, sim_params: dict[str, Any] | None = None
+) -> list[float]:
     """Returns of ``episodes`` episodes (seeds EVAL_SEED + k) with ``act(state [S]) -> action [A]``."""
     from gn_sim.config import SimConfig
     from gn_tools.policy_env import SimulatorEnv
 
     returns = []
     for episode in range(episodes):
-        env = SimulatorEnv(SimConfig(robot=robot, seed=EVAL_SEED + episode, episode_steps=episode_steps), faults)
+        config = SimConfig(robot=robot, seed=EVAL_SEED + episode, episode_steps=episode_steps, **(sim_params or {}))
+        env = SimulatorEnv(config, faults)
         state, _ = env.reset(seed=EVAL_SEED + episode)
         total, done = 0.0, False
         while not done:
@@ -150,7 +156,7 @@ def train(run: TrainingRun, command: str = "") -> dict[str, Any]:
         policy_config = initial.policy_config
     else:
         policy_config = PolicyConfig(algorithm=run.algorithm)
-    sim_config = SimConfig(robot=run.robot, seed=run.seed, episode_steps=run.episode_steps)
+    sim_config = SimConfig(robot=run.robot, seed=run.seed, episode_steps=run.episode_steps, **run.sim_params)
 
     def make_env() -> Any:
         env = SimulatorEnv(sim_config, faults)
@@ -233,7 +239,12 @@ def train(run: TrainingRun, command: str = "") -> dict[str, Any]:
         began = time.perf_counter()
         controller = PolicyController(model.policy, policy_config, topology, normaliser())
         returns = evaluate(
-            lambda state: controller.act(state), run.robot, eval_faults, run.eval_episodes, run.episode_steps
+            lambda state: controller.act(state),
+            run.robot,
+            eval_faults,
+            run.eval_episodes,
+            run.episode_steps,
+            run.sim_params,
         )
         model.policy.set_training_mode(False)
         checkpoint(samples)
@@ -276,7 +287,7 @@ def train(run: TrainingRun, command: str = "") -> dict[str, Any]:
     low, high = venv.action_space.low.astype(float), venv.action_space.high.astype(float)
     began = time.perf_counter()
     random_returns = evaluate(
-        lambda _: rng.uniform(low, high), run.robot, eval_faults, run.eval_episodes, run.episode_steps
+        lambda _: rng.uniform(low, high), run.robot, eval_faults, run.eval_episodes, run.episode_steps, run.sim_params
     )
     eval_wall[0] += time.perf_counter() - began
     print(f"[train_policy] random actions: return {_mean(random_returns):.1f}", file=sys.stderr, flush=True)
@@ -300,6 +311,7 @@ def train(run: TrainingRun, command: str = "") -> dict[str, Any]:
         "seed": run.seed,
         "faults": [f.describe() for f in faults],
         "faults_file": str(run.faults) if run.faults else None,
+        "sim_params": dict(run.sim_params),
         "init": str(run.init) if run.init else None,
         "command": command,
         "git": info["git"],

@@ -124,7 +124,7 @@ class PlannedRun:
     @property
     def is_policy_training(self) -> bool:
         """A model-free policy's training (train_policy, outside the stack; ``params``: :data:`POLICY_TRAINING`)."""
-        return self.model.is_policy and self.role in ("learn", "train")
+        return self.model.is_policy and self.role in ("learn", "train", "fine_tune", "scratch")
 
     @property
     def seed(self) -> int | None:
@@ -189,11 +189,17 @@ def bound_params(config: ExperimentConfig, method: str, robot: str, sim_params: 
     return {"gn_sim": simulator_params(config, robot, sim_params), "gn_mpc": mpc}
 
 
-def policy_training_params(config: ExperimentConfig, model: ModelChoice, robot: str) -> dict[str, Any]:
-    """A policy's training run (:class:`gn_tools.train_policy.TrainingRun` fields but ``out``): learning_curve
-    trains for ``train.steps`` and evaluates at every checkpoint, the other kinds for ``policy.samples``."""
+def policy_training_params(
+    config: ExperimentConfig, model: ModelChoice, robot: str, sim_params: Mapping[str, Any] | None = None
+) -> dict[str, Any]:
+    """A policy's training run (:class:`gn_tools.train_policy.TrainingRun` fields but ``out``, ``faults`` and
+    ``init``): learning_curve trains for ``train.steps`` and evaluates at every checkpoint; on a task
+    (``sim_params`` given: fine_tuning) for ``adapt.steps``, evaluated at every checkpoint; the healthy
+    policy of the other kinds for ``policy.samples``."""
     if config.kind == "learning_curve":
         samples, eval_every = config.train.steps, max(1, config.train.steps // config.checkpoints)
+    elif sim_params is not None and config.adapt is not None:
+        samples, eval_every = config.adapt.steps, max(1, config.adapt.steps // config.checkpoints)
     else:
         samples, eval_every = config.policy.samples, config.policy.eval_every
     return {
@@ -205,6 +211,7 @@ def policy_training_params(config: ExperimentConfig, model: ModelChoice, robot: 
         "eval_episodes": config.policy.eval_episodes,
         "episode_steps": config.episode_steps,
         "n_steps": config.policy.n_steps,
+        "sim_params": dict(sim_params or {}),
     }
 
 
@@ -325,6 +332,21 @@ def plan_runs(
             adapt = config.adapt
             variants = [("fine_tune", True)] + ([("scratch", False)] if config.scratch else [])
             for role, finetune in variants:
+                if model.is_policy:  # train_policy on the task: from the healthy policy, or from nothing
+                    runs.append(
+                        PlannedRun(
+                            f"{role}_{task.name}_{model.label}",
+                            role,
+                            task.robot,
+                            model,
+                            adapt.steps,
+                            {POLICY_TRAINING: policy_training_params(config, model, task.robot, task.sim_params)},
+                            task.name,
+                            task.faults,
+                            task.robot if finetune else None,
+                        )
+                    )
+                    continue
                 training = {"train_every": adapt.train_every, **training_params(adapt, presets[model.label], finetune)}
                 runs.append(
                     PlannedRun(
@@ -410,8 +432,11 @@ def describe_run(planned: PlannedRun) -> str:
     if planned.is_policy_training:
         run = planned.params[POLICY_TRAINING]
         return (
-            f"{planned.name}: {planned.robot}, {planned.model.label} policy trained by train_policy (outside the "
-            f"stack), {run['samples']} samples, evaluated every {run['eval_every']} ({run['eval_episodes']} episodes)"
+            f"{planned.name}: {planned.task or planned.robot}, {planned.model.label} policy "
+            f"{'fine-tuned' if planned.init_from_robot else 'trained'} by train_policy (outside the stack), "
+            f"{run['samples']} samples, evaluated every {run['eval_every']} ({run['eval_episodes']} episodes)"
+            + (f", {len(planned.faults)} fault(s)" if planned.faults else "")
+            + (f", sim {run['sim_params']}" if run["sim_params"] else "")
         )
     if planned.model.is_policy:
         extra = {k: v for k, v in planned.params["gn_sim"].items() if k in ("terrain", "terrain_seed")}

@@ -229,18 +229,21 @@ def policy_training_record(
     role: str,
     robot: str,
     label: str,
+    task: str | None,
     run_dir: Path,
     result: Mapping[str, Any],
     parameters: dict[str, dict[str, Any]],
+    init: str | None = None,
 ) -> RunRecord:
-    """The record of a policy's training run from train_policy's ``result`` (its ``result.json``)."""
+    """The record of a policy's training run from train_policy's ``result`` (its ``result.json``); ``init``:
+    the checkpoint it was fine-tuned from."""
     checkpoint = run_dir / "checkpoint.pt"
     return RunRecord(
         name=name,
         role=role,
         robot=robot,
         model=label,
-        task=None,
+        task=task,
         run_dir=str(run_dir),
         steps_target=int(result["samples_requested"]),
         total_steps=int(result["samples"]),
@@ -249,7 +252,7 @@ def policy_training_record(
         complete_episodes=0,
         mean_complete_return=None,
         weights=[],
-        init_weights=None,
+        init_weights=init,
         checkpoint=str(checkpoint) if checkpoint.is_file() else None,
         faults=[],
         mpc_weights_before_first_action=None,

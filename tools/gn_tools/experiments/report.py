@@ -189,13 +189,8 @@ def _model_results(
             for role, key in (("fine_tune", "fine_tuned"), ("scratch", "scratch")):
                 name = f"{role}_{task.name}_{model.label}"
                 if name in by_name:
-                    entry[key] = {
-                        "run": name,
-                        "rows": binned_returns(by_name[name].episodes, checkpoints),
-                        "points": complete_returns(by_name[name].episodes),
-                        "weights_steps": [w["global_step"] for w in by_name[name].weights],
-                        "policy_start_step": by_name[name].policy_start_step,
-                    }
+                    record = by_name[name]
+                    entry[key] = {**_curve(record, checkpoints), "policy_start_step": record.policy_start_step}
                     recovered = live_fault(by_name[name])
                     if recovered is not None:  # a live fault (a task whose fault comes during the run)
                         entry[key]["recovery"] = recovered

@@ -78,7 +78,8 @@ def execute_run(
     run_dir.mkdir(parents=True, exist_ok=True)
     params = {node: dict(values) for node, values in planned.params.items()}
     if planned.is_policy_training:
-        return train_policy_run(planned, run_dir, console)
+        init = checkpoints[planned.init_from_robot][planned.model.label] if planned.init_from_robot else None
+        return train_policy_run(planned, run_dir, console, init)
     base = _base_run_config(config)
     init_weights = None
     if planned.model.is_policy:  # a frozen policy drives the simulator: no model node, no MPC
@@ -134,20 +135,28 @@ def execute_run(
     )
 
 
-def train_policy_run(planned: PlannedRun, run_dir: Path, console: TextIO) -> RunRecord:
+def train_policy_run(planned: PlannedRun, run_dir: Path, console: TextIO, init: str | None = None) -> RunRecord:
     """A model-free policy's training run: :func:`gn_tools.train_policy.train` in this process, into ``run_dir``
-    (``checkpoint.pt``, ``result.json``, ``evaluations.jsonl``, sb3's logs)."""
+    (``checkpoint.pt``, ``result.json``, ``evaluations.jsonl``, sb3's logs); on a task with its faults
+    (``schedule.yaml``) and terrain, from the checkpoint ``init`` when it fine-tunes."""
     from gn_tools.train_policy import TrainingRun, train
 
     settings = dict(planned.params[POLICY_TRAINING])
     n_steps = settings.pop("n_steps", 0)
+    schedule = None
+    if planned.faults:
+        schedule = run_dir / "schedule.yaml"
+        schedule.write_text(yaml.safe_dump([dict(f) for f in planned.faults], sort_keys=False))
     run = TrainingRun(
         out=run_dir,
         progress=False,
         trpo_overrides={"n_steps": n_steps} if n_steps else {},
+        faults=schedule,
+        init=Path(init) if init else None,
         **settings,
     )
-    print(f"[experiment] training the {run.algorithm} policy: {run.samples} samples, outside the stack", file=console)
+    what = "fine-tuning" if init else "training"
+    print(f"[experiment] {what} the {run.algorithm} policy: {run.samples} samples, outside the stack", file=console)
     try:
         result = train(run, command=f"gn_tools.experiments {planned.name}")
     except (ValueError, OSError) as error:
@@ -157,9 +166,11 @@ def train_policy_run(planned: PlannedRun, run_dir: Path, console: TextIO) -> Run
         planned.role,
         planned.robot,
         planned.model.label,
+        planned.task,
         run_dir,
         result,
         {POLICY_TRAINING: dict(planned.params[POLICY_TRAINING])},
+        init,
     )
 
 

@@ -234,16 +234,18 @@ class PolicySettings:
     """How the model-free policies (``trpo``, ``nervenet``) are trained (:mod:`gn_tools.train_policy`).
 
     learning_curve trains each policy for ``train.steps`` samples like the models, evaluated at every
-    checkpoint; zero_shot trains the healthy policy for ``samples`` (model-free methods need many
-    more samples than the models: the budget is theirs, and ``--scale`` / ``--steps`` leave it as it
-    is), unless ``--reuse`` gives a trained one. Training runs outside the ROS stack, on the same
-    simulator core (:class:`gn_tools.policy_env.SimulatorEnv`); every evaluation of a frozen policy
-    on a task runs through the stack (gn_sim + gn_policy)."""
+    checkpoint; zero_shot and fine_tuning train the healthy policy for ``samples`` (model-free
+    methods need many more samples than the models: the budget is theirs, and ``--scale`` /
+    ``--steps`` leave it as it is), unless ``--reuse`` gives a trained one; fine_tuning then trains
+    it further on each task (and one from scratch) for ``adapt.steps``, evaluated at every
+    checkpoint on the task. Training runs outside the ROS stack, on the same simulator core
+    (:class:`gn_tools.policy_env.SimulatorEnv`, the task's faults and terrain); every evaluation of a
+    frozen policy on a task (zero_shot) runs through the stack (gn_sim + gn_policy)."""
 
     samples: PositiveInt = 100_000
-    """zero_shot: samples of the healthy policy's training."""
+    """zero_shot, fine_tuning: samples of the healthy policy's training."""
     eval_every: PositiveInt = 10_000
-    """zero_shot: samples between two evaluations of the healthy policy (learning_curve: every checkpoint)."""
+    """Samples between two evaluations of the healthy policy (learning_curve, on a task: every checkpoint)."""
     eval_episodes: PositiveInt = 3
     """Deterministic episodes per evaluation (fixed reset seeds)."""
     n_steps: NonNegativeInt = 0
@@ -435,12 +437,6 @@ class FineTuningFile(ExperimentFile):
 
     def problems(self) -> list[str]:
         problems = [*super().problems(), *budget_problems("adapt", self.adapt, self.episode_steps)]
-        policies = [m.label for m in self.models if m.is_policy]
-        if policies:
-            problems.append(
-                f"fine_tuning does not run model-free policies ({', '.join(policies)}): fine-tune one with "
-                "scripts/train_policy --init CHECKPOINT --faults SCHEDULE; zero_shot evaluates them on every task"
-            )
         problems += late_fault_problems(self.tasks, "adapt.steps", self.adapt.steps)
         return problems + checkpoint_problems(self.checkpoints, self.curve_steps)
 
