@@ -73,6 +73,7 @@ def test_zero_shot_plans_a_training_run_and_stack_evaluations_for_a_policy() -> 
             "eval_episodes": 2,
             "episode_steps": 100,
             "n_steps": 512,
+            "sim_params": {},
         }
     }
     blocks = runs[4]
@@ -94,16 +95,28 @@ def test_learning_curve_trains_a_policy_for_the_curves_samples() -> None:
     assert learn.params[POLICY_TRAINING]["eval_every"] == 250  # one evaluation per checkpoint
 
 
-def test_fine_tuning_refuses_policies_clearly() -> None:
+def test_fine_tuning_trains_the_policy_on_each_task_from_the_healthy_one_and_from_scratch() -> None:
     data = policy_experiment(
         "fine_tuning",
-        ["gn", "trpo"],
-        tasks=["crippled_half_cheetah"],
-        adapt={"steps": 1000, "train_every": 500},
-        checkpoints=2,
+        ["trpo"],
+        tasks=["crippled_half_cheetah", "half_cheetah_blocks"],
+        adapt={"steps": 2000, "train_every": 500},
+        checkpoints=4,
     )
-    with pytest.raises(ExperimentError, match=r"fine_tuning does not run model-free policies \(trpo\).*train_policy"):
-        parse_experiment(data, "x.yaml", tasks=load_tasks())
+    runs = plan_runs(parse_experiment(data, "x.yaml", tasks=load_tasks()))
+    assert [(r.name, r.init_from_robot) for r in runs] == [
+        ("train_half_cheetah_trpo", None),
+        ("fine_tune_crippled_half_cheetah_trpo", "half_cheetah"),
+        ("scratch_crippled_half_cheetah_trpo", None),
+        ("fine_tune_half_cheetah_blocks_trpo", "half_cheetah"),
+        ("scratch_half_cheetah_blocks_trpo", None),
+    ]
+    assert all(r.is_policy_training and set(r.params) == {POLICY_TRAINING} for r in runs)
+    assert runs[0].params[POLICY_TRAINING]["samples"] == 3000  # the healthy policy: policy.samples
+    tuned = runs[3].params[POLICY_TRAINING]
+    assert (tuned["samples"], tuned["eval_every"]) == (2000, 500)  # adapt.steps, one evaluation per checkpoint
+    assert tuned["sim_params"] == {"terrain": "blocks", "terrain_seed": 3} and runs[1].faults
+    assert [r.produces_checkpoint for r in runs] == [True, False, False, False, False]
 
 
 def test_a_fault_the_run_would_never_reach_is_refused_before_any_run() -> None:
@@ -232,6 +245,34 @@ def test_zero_shot_results_of_a_policy_and_a_frozen_live_fault() -> None:
     assert across["transfer"]["live"]["trpo"]["recovery"]["pre_fault_return"]["mean"] == pytest.approx(120.0)
     table = seeds_table(config, across, ["# zero_shot"])
     assert "| trpo frozen | 200 | 120.0 ± 0.0 (2) | -20.0 ± 0.0 (2) | - | 0 of 2 |" in table, table
+
+
+def test_fine_tuning_a_tiny_trpo_policy_on_blocks_and_a_crippled_robot(tmp_path: Path) -> None:
+    """Real: train_policy trains the healthy policy, fine-tunes it on each task (its fault, its terrain) and
+    trains one from scratch there; the curves are the runs' evaluations, the fine-tuning starts from the
+    healthy checkpoint."""
+    from gn_tools.experiments import run_experiment
+
+    settings = ["models=trpo", "tasks=crippled_half_cheetah,half_cheetah_blocks", "adapt.steps=400", "checkpoints=2"]
+    config = build_experiment("fine_tuning", smoke=True, settings=settings)
+    out = tmp_path / "experiment"
+    results = run_experiment(config, out)
+    assert results["status"] == "done" and len(results["runs"]) == 5
+    healthy = results["checkpoints"]["half_cheetah"]["trpo"]
+    assert healthy == str(out / "train_half_cheetah_trpo" / "checkpoint.pt")
+    for record in results["runs"][1:]:
+        trained = json.loads((Path(record["run_dir"]) / "result.json").read_text())
+        assert trained["init"] == (healthy if record["role"] == "fine_tune" else None)
+        blocks = record["task"] == "half_cheetah_blocks"
+        assert trained["sim_params"] == ({"terrain": "blocks", "terrain_seed": 3} if blocks else {})
+        assert trained["faults"] == ([] if blocks else ["cripple_joint bthigh strength 0, now"])
+        curve = results["results"]["curves"][record["task"]]["trpo"]
+        entry = curve["fine_tuned" if record["role"] == "fine_tune" else "scratch"]
+        assert [row["evaluated_at"] for row in entry["rows"]] == [
+            next(e["samples"] for e in trained["evaluations"] if e["samples"] >= c) for c in (200, 400)
+        ]
+    table = (out / "table.md").read_text()
+    assert "| samples | trpo fine-tuned | trpo scratch |" in table
 
 
 def test_zero_shot_of_a_tiny_trpo_policy_through_the_stack(tmp_path: Path) -> None:

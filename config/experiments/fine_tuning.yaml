@@ -24,6 +24,10 @@ adapt:
   batch_size: 0
 scratch: true                      # also train each model from scratch on the task (same train_every)
 checkpoints: 5                     # table rows: every 20k samples
+policy:                            # the model-free policies among models (trpo, nervenet): the healthy training
+  samples: 100000                  # (then adapt.steps on each task, evaluated at every checkpoint)
+  eval_every: 10000
+  eval_episodes: 3
 smoke:                             # --smoke: the same procedure, small (the repo's presets: faster)
   models: [gn:gn_best, mlp:mlp]
   episode_steps: 50
@@ -31,3 +35,4 @@ smoke:                             # --smoke: the same procedure, small (the rep
   train: {steps: 2500, random_steps: 100, train_every: 100, epochs_per_update: 1}  # the first training: ~10 s
   adapt: {steps: 600, train_every: 200, epochs_per_update: 1}
   checkpoints: 3
+  policy: {samples: 512, eval_every: 256, eval_episodes: 1, n_steps: 256}
