@@ -151,6 +151,16 @@ def test_reuse_takes_train_policy_runs_one_per_seed(tmp_path: Path) -> None:
         reused_checkpoints([tmp_path / "trpo_s0"])
 
 
+def test_reuse_finds_the_checkpoints_of_a_moved_output(tmp_path: Path) -> None:
+    moved = tmp_path / "docs" / "learning_curve_5k"
+    (moved / "learn_half_cheetah_gn" / "model").mkdir(parents=True)
+    (moved / "learn_half_cheetah_gn" / "model" / "checkpoint.pt").write_bytes(b"weights")
+    recorded = "/elsewhere/runs/lc5k/learn_half_cheetah_gn/model/checkpoint.pt"  # where it was written
+    (moved / "results.json").write_text(json.dumps({"checkpoints": {"half_cheetah": {"gn": recorded}}}))
+    found = reused_checkpoints([moved])
+    assert found == {"half_cheetah": {"gn": str(moved / "learn_half_cheetah_gn" / "model" / "checkpoint.pt")}}
+
+
 def test_a_policys_curve_is_its_first_evaluation_at_or_after_each_checkpoint() -> None:
     evaluations = [
         {"samples": 0, "mean_return": -300.0, "returns": [-300.0, -300.0]},

@@ -390,7 +390,8 @@ def expand_reuse(path: Path | str, seed: int) -> Path:
 
 
 def reused_checkpoints(outputs: Iterable[Path | str]) -> dict[str, dict[str, str]]:
-    """robot -> model label -> checkpoint, from earlier experiment outputs' ``results.json`` or
+    """robot -> model label -> checkpoint, from earlier experiment outputs' ``results.json`` (a checkpoint
+    recorded at a path that is gone is looked for at its run's place in the output, moved as a whole) or
     ``scripts/train_policy`` run directories (``result.json``: the policy's algorithm is its label)."""
     found: dict[str, dict[str, str]] = {}
     for output in outputs:
@@ -406,6 +407,10 @@ def reused_checkpoints(outputs: Iterable[Path | str]) -> dict[str, dict[str, str
             raise ExperimentError(f"--reuse {output}: cannot read {results_file}: {error}") from None
         for robot, models in (results.get("checkpoints") or {}).items():
             for label, checkpoint in models.items():
+                # An output moved elsewhere (copied into docs/results, another checkout) keeps its run layout.
+                moved = results_file.parent / Path(checkpoint).parent.parent.name / "model" / Path(checkpoint).name
+                if not Path(checkpoint).is_file() and moved.is_file():
+                    checkpoint = str(moved)
                 if not Path(checkpoint).is_file():
                     raise ExperimentError(f"--reuse {output}: checkpoint {checkpoint} ({robot}, {label}) is missing")
                 found.setdefault(robot, {})[label] = checkpoint
