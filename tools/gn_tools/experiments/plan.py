@@ -407,9 +407,12 @@ def reused_checkpoints(outputs: Iterable[Path | str]) -> dict[str, dict[str, str
             raise ExperimentError(f"--reuse {output}: cannot read {results_file}: {error}") from None
         for robot, models in (results.get("checkpoints") or {}).items():
             for label, checkpoint in models.items():
-                # An output moved elsewhere (copied into docs/results, another checkout) keeps its run layout.
-                moved = results_file.parent / Path(checkpoint).parent.parent.name / "model" / Path(checkpoint).name
-                if not Path(checkpoint).is_file() and moved.is_file():
+                # An output moved elsewhere (copied into docs/results, another checkout) keeps its run layout:
+                # <run>/model/checkpoint.pt (the model node's data_dir) or <run>/checkpoint.pt (a policy's).
+                recorded = Path(checkpoint)
+                run_part = recorded.parts[-3:] if recorded.parent.name == "model" else recorded.parts[-2:]
+                moved = results_file.parent.joinpath(*run_part)
+                if not recorded.is_file() and moved.is_file():
                     checkpoint = str(moved)
                 if not Path(checkpoint).is_file():
                     raise ExperimentError(f"--reuse {output}: checkpoint {checkpoint} ({robot}, {label}) is missing")
