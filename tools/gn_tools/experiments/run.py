@@ -367,6 +367,7 @@ def run_experiment(
             if planned.produces_checkpoint and record.checkpoint is not None:
                 checkpoints.setdefault(planned.robot, {})[planned.model.label] = record.checkpoint
             phases = ", ".join(f"{phase} {seconds:.0f} s" for phase, seconds in record.phase_wall_s.items())
+            version = record.weights[-1]["version"] if record.weights else 0
             if record.evaluations:
                 last = record.evaluations[-1]
                 say(
@@ -378,8 +379,8 @@ def run_experiment(
             say(
                 f"run {planned.name} done in {record.wall_s:.0f} s ({phases}): {record.total_steps} steps, "
                 f"{record.complete_episodes} complete episodes, mean return "
-                f"{format_number(record.mean_complete_return)}, "
-                f"weights v{record.weights[-1]['version'] if record.weights else 0}"
+                f"{format_number(record.mean_complete_return)}"
+                + ("" if planned.model.is_policy else f", weights v{version}")
             )
             for warning in _warnings(planned, record):
                 say(f"WARNING: {warning}")
