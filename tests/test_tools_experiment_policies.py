@@ -161,6 +161,26 @@ def test_reuse_finds_the_checkpoints_of_a_moved_output(tmp_path: Path) -> None:
     assert found == {"half_cheetah": {"gn": str(moved / "learn_half_cheetah_gn" / "model" / "checkpoint.pt")}}
 
 
+def test_a_finished_seed_stands_whichever_healthy_models_it_reused(tmp_path: Path) -> None:
+    """Seed 0 reused a trained policy, seeds 1 and 2 train theirs: asking for seeds 0-2 keeps seed 0's runs."""
+    from gn_tools.experiments.run import _previous_results
+
+    config = parse_experiment(policy_experiment("zero_shot", ["trpo"]), "x.yaml", tasks=load_tasks())
+    reused_plan = plan_runs(config, {"half_cheetah": {"trpo": "s0/checkpoint.pt"}})
+    trained_plan = plan_runs(config)
+    settings = json.loads(json.dumps(config_record(config)))
+    done = {"settings": settings, "planned_runs": [r.name for r in reused_plan], "status": "done"}
+    (tmp_path / "results.json").write_text(json.dumps(done))
+    assert _previous_results(tmp_path, config, trained_plan) == done
+    (tmp_path / "results.json").write_text(json.dumps({**done, "status": "interrupted"}))
+    with pytest.raises(ExperimentError, match="its planned runs differ"):
+        _previous_results(tmp_path, config, trained_plan)
+    other = parse_experiment(policy_experiment("zero_shot", ["trpo"], seed=4), "x.yaml", tasks=load_tasks())
+    (tmp_path / "results.json").write_text(json.dumps(done))
+    with pytest.raises(ExperimentError, match="settings differ: seed"):
+        _previous_results(tmp_path, other, plan_runs(other))
+
+
 def test_a_policys_curve_is_its_first_evaluation_at_or_after_each_checkpoint() -> None:
     evaluations = [
         {"samples": 0, "mean_return": -300.0, "returns": [-300.0, -300.0]},

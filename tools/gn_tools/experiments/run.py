@@ -176,7 +176,8 @@ def train_policy_run(planned: PlannedRun, run_dir: Path, console: TextIO, init: 
 
 def _previous_results(out: Path, config: ExperimentConfig, runs: list[PlannedRun]) -> dict[str, Any] | None:
     """The results.json already in ``out`` if it is this experiment's (None if there is none);
-    ExperimentError if it is another's."""
+    ExperimentError if it is another's. A finished one is this experiment's when its settings are the
+    same, whichever healthy models it reused; an unfinished one must also plan the same runs."""
     path = out / "results.json"
     if not path.exists():
         return None
@@ -185,6 +186,9 @@ def _previous_results(out: Path, config: ExperimentConfig, runs: list[PlannedRun
     except (OSError, ValueError) as error:
         raise ExperimentError(f"{path} cannot be read ({error}): choose a new --out") from error
     settings = json.loads(json.dumps(json_ready(config_record(config))))
+    if previous.get("settings") == settings and previous.get("status") == "done":
+        # Finished: its runs stand even if this call reuses other healthy models (``--reuse`` for some seeds).
+        return previous
     if previous.get("settings") != settings or previous.get("planned_runs") != [r.name for r in runs]:
         changed = sorted(
             k
