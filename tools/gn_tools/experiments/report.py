@@ -481,7 +481,8 @@ def write_plots(config: ExperimentConfig, results: Mapping[str, Any], out_dir: P
             config,
             lambda task, label: (transfer[task][label]["mean_return"], transfer[task][label]["std_return"] or 0.0),
             "episode return (mean ± sd)",
-            f"Zero-shot transfer of the healthy models ({config.profile})",
+            f"Zero-shot transfer of the healthy {'models' if not config.policies else 'models and policies'} "
+            f"({config.profile})",
             bounds={
                 task: {m: (s["mean_return"], s["std_return"] or 0.0) for m, s in by_method.items()}
                 for task, by_method in results.get("bounds", {}).items()
