@@ -338,3 +338,31 @@ def test_zero_shot_of_a_tiny_trpo_policy_through_the_stack(tmp_path: Path) -> No
     cell = results["results"]["transfer"]["crippled_half_cheetah"]["trpo"]
     assert cell["episodes"] == 2 and cell["mean_return"] == pytest.approx(summary["mean_complete_return"])
     assert "| crippled_half_cheetah | half_cheetah |" in (out / "table.md").read_text()
+
+
+def test_a_frozen_models_prediction_error_on_its_own_zero_shot_run(tmp_path: Path) -> None:
+    """Real: a gn_fast model trained 300 steps, frozen on the crippled robot through the stack; the run's
+    record holds its one-step and H-step errors on the transitions its model node stored."""
+    import math
+
+    from gn_model.buffer import TransitionBuffer
+    from gn_tools.experiments import run_experiment
+    from gn_tools.experiments.model_error import frozen_model_errors
+
+    assert frozen_model_errors(tmp_path / "nowhere", "none.pt", 4) is None
+    settings = ["models=gn:gn_fast", "tasks=crippled_half_cheetah", "train.steps=300", "evaluate.steps=100"]
+    config = build_experiment("zero_shot", smoke=True, settings=settings)
+    out = tmp_path / "experiment"
+    results = run_experiment(config, out)
+    training, evaluation = results["runs"]
+    error = evaluation["model_error"]
+    assert training["model_error"] is None and error["horizon"] == config.planner.horizon == 4
+    with TransitionBuffer(Path(evaluation["run_dir"]) / "model") as buffer:
+        stored = len(buffer)
+    assert error["transitions"] == stored >= 90 and error["windows"] >= 15
+    assert all(math.isfinite(error[k]) and error[k] > 0 for k in ("one_step_norm", "horizon_norm", "horizon_rmse"))
+    assert error == frozen_model_errors(Path(evaluation["run_dir"]) / "model", evaluation["init_weights"], 4)
+    cell = results["results"]["transfer"]["crippled_half_cheetah"]["gn-gn_fast"]
+    assert cell["model_error"] == error
+    table = (out / "table.md").read_text()
+    assert f"| crippled_half_cheetah | {error['one_step_norm']:.3f} / {error['horizon_norm']:.3f} |" in table

@@ -86,6 +86,9 @@ class RunRecord:
     provenance: dict[str, Any] = field(default_factory=dict)
     """Where the run came from: ``commit`` (the repo's HEAD, ``+dirty`` with uncommitted changes),
     ``command`` (the experiment's command line), ``machine`` (host, platform, CPUs), ``finished``."""
+    model_error: dict[str, Any] | None = None
+    """A frozen model's run (zero_shot ``evaluate``): its one-step and H-step prediction errors on the
+    run's own transitions (:mod:`gn_tools.experiments.model_error`); None for every other run."""
     evaluations: list[dict[str, Any]] = field(default_factory=list)
     """A policy's training run (train_policy, no stack, no episodes above): every evaluation of the
     policy as it trained, ``samples``, ``returns`` (deterministic episodes, fixed reset seeds), ``mean_return``."""

@@ -75,6 +75,8 @@ def _evaluation(record: RunRecord) -> dict[str, Any]:
     recovered = live_fault(record)
     if recovered is not None:
         entry["recovery"] = recovered
+    if record.model_error is not None:
+        entry["model_error"] = dict(record.model_error)
     return entry
 
 
@@ -297,6 +299,28 @@ def table_markdown(config: ExperimentConfig, results: Mapping[str, Any], header:
                 cells.append(f"{format_number(stats['mean_return'])}{spread} ({stats['episodes']}){mark}")
             lines.append(f"| {task.name} | {task.robot} | " + " | ".join(cells) + " |")
         lines += ["", *notes] if notes else []
+        errors = [
+            (task, label)
+            for task in config.tasks
+            for label in labels
+            if "model_error" in results["transfer"][task.name][label]
+        ]
+        if errors:
+            horizon = results["transfer"][errors[0][0].name][errors[0][1]]["model_error"]["horizon"]
+            lines += [
+                "",
+                f"The frozen model's prediction error on its run's own transitions (normalised MSE, 1 step / "
+                f"{horizon} steps open loop; 1.0 = as bad as predicting the average change):",
+                "",
+                "| task | " + " | ".join(labels) + " |",
+                "|---|" + "---:|" * len(labels),
+            ]
+            for task in config.tasks:
+                cells = []
+                for label in labels:
+                    error = results["transfer"][task.name][label].get("model_error")
+                    cells.append(f"{error['one_step_norm']:.3f} / {error['horizon_norm']:.3f}" if error else "-")
+                lines.append(f"| {task.name} | " + " | ".join(cells) + " |")
         recoveries = [
             recovery_line(f"{task.name} {label}", results["transfer"][task.name][label]["recovery"])
             for task in config.tasks

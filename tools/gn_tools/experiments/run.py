@@ -119,7 +119,12 @@ def execute_run(
         raise ExperimentError(f"run {planned.name} did not finish ({reason}); logs in {run_dir}")
     if result.summary is None:
         raise ExperimentError(f"run {planned.name}: no analysis summary (see {run_dir})")
-    return run_record(
+    model_error = None
+    if planned.role == "evaluate" and not planned.model.is_policy and init_weights is not None:
+        from gn_tools.experiments.model_error import frozen_model_errors
+
+        model_error = frozen_model_errors(run_dir / "model", init_weights, config.planner.horizon)
+    record = run_record(
         name=planned.name,
         role=planned.role,
         robot=planned.robot,
@@ -133,6 +138,7 @@ def execute_run(
         parameters=params,
         policy=planned.model.is_policy,
     )
+    return dataclasses.replace(record, model_error=model_error) if model_error is not None else record
 
 
 def train_policy_run(planned: PlannedRun, run_dir: Path, console: TextIO, init: str | None = None) -> RunRecord:

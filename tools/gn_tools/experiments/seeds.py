@@ -128,6 +128,13 @@ def _aggregate_models(config: ExperimentConfig, per_seed: Mapping[int, Mapping[s
                 faults = {seed: e["recovery"] for seed, e in entries.items() if e.get("recovery")}
                 if faults:  # a live fault on a frozen model or policy
                     cell["recovery"] = recovery_across_seeds(faults)
+                errors = [e["model_error"] for e in entries.values() if e.get("model_error")]
+                if errors:  # a frozen model's prediction error on its own run's transitions
+                    cell["model_error"] = {
+                        "horizon": errors[0]["horizon"],
+                        "one_step_norm": mean_interval(e["one_step_norm"] for e in errors),
+                        "horizon_norm": mean_interval(e["horizon_norm"] for e in errors),
+                    }
                 transfer[task.name][label] = cell
         return {"transfer": transfer}
     curves: dict[str, Any] = {}
@@ -169,11 +176,11 @@ def recovery_across_seeds(faults: Mapping[int, Mapping[str, Any]]) -> dict[str, 
 
 
 # --- report --------------------------------------------------------------------------------
-def _cell(stats: Mapping[str, Any]) -> str:
+def _cell(stats: Mapping[str, Any], digits: int = 1) -> str:
     if stats["mean"] is None:
         return "-"
-    interval = f" ± {format_number(stats['ci95'])}" if stats["ci95"] is not None else ""
-    return f"{format_number(stats['mean'])}{interval} ({stats['n']})"
+    interval = f" ± {format_number(stats['ci95'], digits)}" if stats["ci95"] is not None else ""
+    return f"{format_number(stats['mean'], digits)}{interval} ({stats['n']})"
 
 
 def table_markdown(config: ExperimentConfig, aggregated: Mapping[str, Any], header: Sequence[str]) -> str:
@@ -208,6 +215,30 @@ def table_markdown(config: ExperimentConfig, aggregated: Mapping[str, Any], head
         for task in config.tasks:
             cells = [_cell(aggregated["transfer"][task.name][label]) for label in labels]
             lines.append(f"| {task.name} | {task.robot} | " + " | ".join(cells) + " |")
+        errors = [
+            (task, label)
+            for task in config.tasks
+            for label in labels
+            if "model_error" in aggregated["transfer"][task.name][label]
+        ]
+        if errors:
+            horizon = aggregated["transfer"][errors[0][0].name][errors[0][1]]["model_error"]["horizon"]
+            lines += [
+                "",
+                f"The frozen model's prediction error on its run's own transitions (normalised MSE; 1 step, "
+                f"then {horizon} steps open loop):",
+                "",
+                "| task | " + " | ".join(f"{label} 1-step | {label} {horizon}-step" for label in labels) + " |",
+                "|---|" + "---:|---:|" * len(labels),
+            ]
+            for task in config.tasks:
+                cells = []
+                for label in labels:
+                    error = aggregated["transfer"][task.name][label].get("model_error")
+                    cells += (
+                        [_cell(error["one_step_norm"], 3), _cell(error["horizon_norm"], 3)] if error else ["-", "-"]
+                    )
+                lines.append(f"| {task.name} | " + " | ".join(cells) + " |")
         for task in config.tasks:  # a fault during a frozen run: nothing retrains, the recovery is the method's own
             lines += _recovery_table(
                 task.name,
