@@ -225,7 +225,8 @@ class CEM(Planner):
             if float(returns[top[0]]) > best_return:
                 best_return, best_plan = float(returns[top[0]]), candidates[top[0]].clone()
             elite = candidates[top]
-            mean = config.momentum * mean + (1.0 - config.momentum) * elite.mean(0)
+            # clipped: a mean of in-bound elites can round (float32) just outside the bounds
+            mean = self._clip(config.momentum * mean + (1.0 - config.momentum) * elite.mean(0))
             std = config.momentum * std + (1.0 - config.momentum) * elite.std(0, unbiased=False)
             std = torch.maximum(std, min_std)
         self._store_shifted(mean)
@@ -272,7 +273,8 @@ class MPPI(Planner):
             spread = _upper_half_std(returns[finite])
             scale = config.temperature * torch.clamp(spread, min=1e-6)
             weights = torch.softmax((returns - returns.max()) / scale, dim=0)  # -inf -> weight 0
-            mean = torch.einsum("b,bha->ha", weights, candidates)
+            # A convex combination of in-bound samples can round (float32) just outside the bounds: clip.
+            mean = self._clip(torch.einsum("b,bha->ha", weights, candidates))
             expected = float((weights[finite] * returns[finite]).sum())
         mean = self._clip(mean)
         self._store_shifted(mean)
