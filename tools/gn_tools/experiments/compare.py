@@ -245,9 +245,12 @@ def write_plot(sides: Sequence[Side], path: Path) -> None:
     from gn_tools.experiments.seeds import band
 
     panels: dict[str, list[tuple[str, list[dict[str, Any]]]]] = {}
+    labels = [side.label for side in sides]
     for side in sides:
+        # one label from two outputs (a rerun, another machine): the legend names the output too
+        shown = side.label if labels.count(side.label) == 1 else f"{side.label} ({side.results_path.parent.name})"
         for title, rows in curve_rows(side).items():
-            panels.setdefault(title, []).append((side.label, rows))
+            panels.setdefault(title, []).append((shown, rows))
     if not panels:
         raise ExperimentError("nothing to plot: --plot draws the curves of learning_curve and fine_tuning outputs")
     plt = _pyplot()
