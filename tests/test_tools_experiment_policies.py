@@ -21,7 +21,7 @@ from gn_tools.experiments.plan import POLICY_TRAINING, plan_runs, reused_checkpo
 from gn_tools.experiments.records import RunRecord
 from gn_tools.experiments.report import config_record, evaluation_rows, experiment_results, table_markdown
 from gn_tools.experiments.schema import ExperimentError, ModelChoice, validate_task
-from gn_tools.experiments.seeds import _seed_reuse, aggregate
+from gn_tools.experiments.seeds import aggregate, seed_reuse
 from gn_tools.experiments.seeds import table_markdown as seeds_table
 
 
@@ -138,8 +138,8 @@ def test_reuse_takes_train_policy_runs_one_per_seed(tmp_path: Path) -> None:
     for seed in (0, 1):
         _policy_run(tmp_path / f"trpo_s{seed}", seed)
     pattern = tmp_path / "trpo_s{seed}"
-    assert _seed_reuse([pattern], 1) == [tmp_path / "trpo_s1"]
-    found = reused_checkpoints(_seed_reuse([pattern], 1))
+    assert seed_reuse([pattern], 1) == [tmp_path / "trpo_s1"]
+    found = reused_checkpoints(seed_reuse([pattern], 1))
     assert found == {"half_cheetah": {"trpo": str(tmp_path / "trpo_s1" / "checkpoint.pt")}}
     config = parse_experiment(policy_experiment("zero_shot", ["trpo"]), "x.yaml", tasks=load_tasks())
     assert [r.role for r in plan_runs(config, found)] == ["evaluate", "evaluate"]  # no training run

@@ -16,7 +16,7 @@ from gn_tools.experiments.config import build_experiment
 from gn_tools.experiments.dispatch import ENGINES
 from gn_tools.experiments.run import OUTPUT_DIR, run_experiment
 from gn_tools.experiments.schema import KINDS, ExperimentError
-from gn_tools.experiments.seeds import run_seeds, seed_config
+from gn_tools.experiments.seeds import run_seeds, seed_config, seed_reuse
 from gn_tools.paths import timestamped
 
 
@@ -104,7 +104,8 @@ def main(argv: list[str] | None = None) -> int:
         command = " ".join(["scripts/experiment", *(sys.argv[1:] if argv is None else argv)])
         if config.seeds and args.dry_run:
             print(f"[experiment] seeds {list(config.seeds)}, each as planned here for seed {config.seeds[0]}:")
-            run_experiment(seed_config(config, config.seeds[0]), None, args.reuse, dry_run=True)
+            first = config.seeds[0]  # with that seed's --reuse (its seed_<s> directory, {seed} filled in)
+            run_experiment(seed_config(config, first), None, seed_reuse(args.reuse, first), dry_run=True)
         elif config.seeds:
             out = args.out or timestamped(OUTPUT_DIR, f"{config.kind}_seeds_")
             run_seeds(

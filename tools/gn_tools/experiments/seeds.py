@@ -414,7 +414,7 @@ def run_seeds(
     }
     top.write_text(json.dumps(json_ready(results), indent=2) + "\n")
     jobs = [
-        SeedJob(seed, seed_config(config, seed), seed_dir(out, seed), _seed_reuse(reuse, seed), command)
+        SeedJob(seed, seed_config(config, seed), seed_dir(out, seed), seed_reuse(reuse, seed), command)
         for seed in config.seeds
     ]
     print(f"[experiment] {config.kind}: seeds {list(config.seeds)} in {out} ({engine})", file=console, flush=True)
@@ -454,7 +454,7 @@ def run_seeds(
     return json.loads(top.read_text())
 
 
-def _seed_reuse(reuse: Sequence[Path | str], seed: int) -> list[Path]:
+def seed_reuse(reuse: Sequence[Path | str], seed: int) -> list[Path]:
     """``--reuse DIR`` of a seeded experiment: its ``seed_<s>`` for this seed; a single-seed output as it is;
     ``{seed}`` in DIR replaced by the seed (``--reuse 'runs/policy/trpo_s{seed}'``)."""
     chosen = []
