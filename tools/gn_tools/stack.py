@@ -56,13 +56,14 @@ from gn_tools.schedule import Schedule, load_schedule
 
 STATE_TIMEOUT_S = 180.0
 """How long run_stack waits for the tools to get the simulator's first state (start-up on a busy machine)."""
-OTHER_STACK_GRACE_S = 1.0
+OTHER_STACK_GRACE_S = 3.0
 """How long the first started tool (the recorder; without one, the fault runner), subscribed to this
 namespace's ``gn_sim/state``, gets to discover a simulator that is already there before the next
 process starts: another run on the same ROS_DOMAIN_ID and namespace, whose states and actions would
 mix with this run's. With a recorder the check comes before the fault runner, which sends its
 schedule to the first simulator it hears; without one, that may already have happened. Best effort:
-DDS discovery usually takes well under a second on localhost."""
+DDS discovery usually takes well under a second on localhost, but 1 s was once too short on a 2-core
+machine (the refusal test hung); a simulator that is there ends the wait as soon as it is heard."""
 BAG_CATCH_UP_S = 10.0
 """How long a finished run waits for the recorder to have the last step's state before stopping the nodes."""
 RECORDER = "recorder"
@@ -180,9 +181,11 @@ def _another_simulator(
     launcher: Launcher, run_dir: Path, tools: list[ProcessSpec], namespace: str
 ) -> Outcome | None:
     """An outcome refusing the run if a tool got ``gn_sim/state`` before this run's simulator started."""
-    time.sleep(OTHER_STACK_GRACE_S)
-    if not any(state_file(run_dir, t.name).exists() for t in tools):
-        return None
+    deadline = time.monotonic() + OTHER_STACK_GRACE_S
+    while not any(state_file(run_dir, t.name).exists() for t in tools):
+        if time.monotonic() > deadline:
+            return None
+        time.sleep(0.05)
     topic = f"{normalize_namespace(namespace).rstrip('/')}/gn_sim/state"
     return Outcome(
         "died",
