@@ -297,23 +297,12 @@ def plan_runs(
             )
     for task in config.tasks:
         for model in config.models:
-            if config.kind == "zero_shot" and model.is_policy:
-                runs.append(
-                    PlannedRun(
-                        f"evaluate_{task.name}_{model.label}",
-                        "evaluate",
-                        task.robot,
-                        model,
-                        config.evaluate_steps,
-                        policy_params(config, task.robot, task.sim_params),
-                        task.name,
-                        task.faults,
-                        task.robot,
-                    )
-                )
-                continue
             if config.kind == "zero_shot":
-                frozen = {"train_every": FROZEN_TRAIN_EVERY, "epochs_per_update": 1}
+                if model.is_policy:
+                    run_params = policy_params(config, task.robot, task.sim_params)
+                else:
+                    frozen = {"train_every": FROZEN_TRAIN_EVERY, "epochs_per_update": 1}
+                    run_params = params(model, task.robot, task.sim_params, gn_model=frozen, gn_mpc={"random_steps": 0})
                 runs.append(
                     PlannedRun(
                         f"evaluate_{task.name}_{model.label}",
@@ -321,7 +310,7 @@ def plan_runs(
                         task.robot,
                         model,
                         config.evaluate_steps,
-                        params(model, task.robot, task.sim_params, gn_model=frozen, gn_mpc={"random_steps": 0}),
+                        run_params,
                         task.name,
                         task.faults,
                         task.robot,
@@ -333,21 +322,15 @@ def plan_runs(
             variants = [("fine_tune", True)] + ([("scratch", False)] if config.scratch else [])
             for role, finetune in variants:
                 if model.is_policy:  # train_policy on the task: from the healthy policy, or from nothing
-                    runs.append(
-                        PlannedRun(
-                            f"{role}_{task.name}_{model.label}",
-                            role,
-                            task.robot,
-                            model,
-                            adapt.steps,
-                            {POLICY_TRAINING: policy_training_params(config, model, task.robot, task.sim_params)},
-                            task.name,
-                            task.faults,
-                            task.robot if finetune else None,
-                        )
+                    run_params = {POLICY_TRAINING: policy_training_params(config, model, task.robot, task.sim_params)}
+                else:
+                    training = {
+                        "train_every": adapt.train_every,
+                        **training_params(adapt, presets[model.label], finetune),
+                    }
+                    run_params = params(
+                        model, task.robot, task.sim_params, gn_model=training, gn_mpc={"random_steps": 0}
                     )
-                    continue
-                training = {"train_every": adapt.train_every, **training_params(adapt, presets[model.label], finetune)}
                 runs.append(
                     PlannedRun(
                         f"{role}_{task.name}_{model.label}",
@@ -355,7 +338,7 @@ def plan_runs(
                         task.robot,
                         model,
                         adapt.steps,
-                        params(model, task.robot, task.sim_params, gn_model=training, gn_mpc={"random_steps": 0}),
+                        run_params,
                         task.name,
                         task.faults,
                         task.robot if finetune else None,
