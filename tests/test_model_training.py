@@ -132,6 +132,32 @@ def test_episode_split_holds_out_whole_episodes_stably() -> None:
     assert validation.tolist() == [True, True] + [False] * 8  # the last steps of the only episode
 
 
+def test_block_split_trains_on_every_episode_and_keeps_blocks_on_their_side() -> None:
+    """The online split: blocks of steps, so a newest (e.g. crippled) episode is never held out whole."""
+    steps = np.tile(np.arange(1000), 3)
+    episodes = np.repeat(np.arange(3), 1000)
+    # By whole episodes, seed 0 holds out episode 2: the one a fault at step 2000 makes the crippled robot's.
+    _, by_episode = split_by_episode(episodes, 0.2, seed=0, steps=steps)
+    assert set(episodes[by_episode]) == {2}
+    train, validation = split_by_episode(episodes, 0.2, seed=0, steps=steps, block_steps=100)
+    for episode in range(3):
+        assert train[episodes == episode].mean() >= 0.5  # every episode mostly trained on
+    assert 0.05 <= validation.mean() <= 0.4  # about 6 of 30 blocks
+    assert not (train & validation).any() and (train | validation).all()
+    for block in range(30):  # whole blocks on one side
+        assert len(set(validation[block * 100 : (block + 1) * 100].tolist())) == 1
+    grown_steps, grown_episodes = np.tile(np.arange(1000), 5), np.repeat(np.arange(5), 1000)
+    _, grown = split_by_episode(grown_episodes, 0.2, seed=0, steps=grown_steps, block_steps=100)
+    assert (grown[:3000] == validation).all()  # old blocks keep their side as the buffer grows
+    _, other_seed = split_by_episode(episodes, 0.2, seed=1, steps=steps, block_steps=100)
+    assert (other_seed != validation).any()
+    # one block only: its last steps are held out, as for a single episode
+    _, single = split_by_episode(np.zeros(50, dtype=int), 0.2, seed=0, steps=np.arange(50), block_steps=100)
+    assert single.tolist() == [False] * 40 + [True] * 10
+    with pytest.raises(ValueError, match="needs the transitions' steps"):
+        split_by_episode(episodes, 0.2, seed=0, block_steps=100)
+
+
 def test_windows_only_join_consecutive_steps_of_one_episode() -> None:
     states = np.arange(8, dtype=float)[:, None].repeat(3, axis=1)
     next_states = states + 1

@@ -176,6 +176,35 @@ def test_settings_without_bounds_are_recorded_as_before() -> None:
     assert with_bounds["bounds"] == {"methods": ["random"], "steps": 0}
 
 
+def test_a_fixed_step_budget_with_recent_data_reaches_the_model_node(tmp_path: Path) -> None:
+    """adapt.gradient_steps_per_update / recent_fraction go to gn_model; unset, neither plans nor settings change."""
+    from gn_tools.experiments.report import config_record
+
+    plain = build_experiment(str(write(tmp_path, minimal("fine_tuning"))))
+    assert not {"gradient_steps_per_update", "recent_fraction"} & set(config_record(plain)["adapt"])
+    for run in plan_runs(plain, presets=PRESETS):
+        assert "gradient_steps_per_update" not in run.params["gn_model"]
+
+    budget = ["adapt.gradient_steps_per_update=300", "adapt.recent_fraction=0.5"]
+    fixed = build_experiment(str(write(tmp_path, minimal("fine_tuning"))), settings=budget)
+    assert config_record(fixed)["adapt"]["recent_fraction"] == 0.5
+    for run in plan_runs(fixed, presets=PRESETS):
+        if run.role in ("fine_tune", "scratch"):
+            assert (run.params["gn_model"]["gradient_steps_per_update"], run.params["gn_model"]["recent_fraction"]) == (
+                300,
+                0.5,
+            )
+        else:  # the healthy training keeps its own (train.*) schedule
+            assert "gradient_steps_per_update" not in run.params["gn_model"]
+
+    with pytest.raises(ExperimentError, match="needs adapt.gradient_steps_per_update > 0"):
+        build_experiment(str(write(tmp_path, minimal("fine_tuning"))), settings=["adapt.recent_fraction=0.5"])
+    with pytest.raises(ExperimentError, match="recent_fraction must be < 1"):
+        build_experiment(
+            str(write(tmp_path, minimal("fine_tuning"))), settings=[*budget[:1], "adapt.recent_fraction=1.0"]
+        )
+
+
 def test_bound_results_tables_and_plots(tmp_path: Path) -> None:
     from gn_tools.experiments.report import table_markdown, write_plots
     from gn_tools.experiments.seeds import aggregate

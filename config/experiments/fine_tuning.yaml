@@ -22,6 +22,8 @@ adapt:
   epochs_per_update: 0             # 0: fine-tuning the preset's finetune epochs, learning rate and batch size
   learning_rate: 0.0
   batch_size: 0
+  gradient_steps_per_update: 0     # > 0: every fine-tuning is this many batches from the current weights
+  recent_fraction: 0.0             # with it: share of each batch from the data since the last fine-tuning
 scratch: true                      # also train each model from scratch on the task (same train_every)
 checkpoints: 5                     # table rows: every 20k samples
 policy:                            # the model-free policies among models (trpo, nervenet): the healthy training

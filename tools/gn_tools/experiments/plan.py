@@ -226,16 +226,21 @@ def policy_params(config: ExperimentConfig, robot: str, sim_params: Mapping[str,
 def training_params(budget: OnlineBudget, preset: PresetTraining, finetune: bool) -> dict[str, Any]:
     """``gn_model`` training parameters: the budget's, else the preset's (train or finetune) values."""
     if finetune:  # the node knows only the preset's training values: the finetune ones are set here
-        return {
+        values: dict[str, Any] = {
             "epochs_per_update": budget.epochs_per_update or preset.finetune.epochs,
             "learning_rate": budget.learning_rate or preset.finetune.learning_rate,
             "batch_size": budget.batch_size or preset.finetune.batch_size,
         }
-    return {
-        "epochs_per_update": budget.epochs_per_update or preset.epochs,
-        "learning_rate": budget.learning_rate,  # 0: the node uses the preset's
-        "batch_size": budget.batch_size,
-    }
+    else:
+        values = {
+            "epochs_per_update": budget.epochs_per_update or preset.epochs,
+            "learning_rate": budget.learning_rate,  # 0: the node uses the preset's
+            "batch_size": budget.batch_size,
+        }
+    if budget.gradient_steps_per_update:  # only when set: the plans of outputs from before still resume
+        values["gradient_steps_per_update"] = budget.gradient_steps_per_update
+        values["recent_fraction"] = budget.recent_fraction
+    return values
 
 
 def plan_runs(

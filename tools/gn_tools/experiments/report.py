@@ -221,6 +221,11 @@ def config_record(config: ExperimentConfig) -> dict[str, Any]:
         del record["bounds"]
     if not config.policies:  # likewise for the policies' training settings
         del record["policy"]
+    for budget in ("train", "adapt"):  # the step budget at its default: as before it existed, likewise
+        section = record.get(budget)
+        if section and not section.get("gradient_steps_per_update") and not section.get("recent_fraction"):
+            section.pop("gradient_steps_per_update", None)
+            section.pop("recent_fraction", None)
     record["models"] = [m.label for m in config.models]
     record["tasks"] = [asdict(t) for t in config.tasks]
     return json_ready(record)

@@ -84,6 +84,7 @@ STRICT_KEYS = ConfigDict(extra="forbid")  # a misspelt key is an error, never si
 PositiveInt = Annotated[StrictInt, Field(ge=1)]
 NonNegativeInt = Annotated[StrictInt, Field(ge=0)]
 NonNegativeRate = Annotated[StrictFloat, Field(ge=0.0, allow_inf_nan=False)]
+Share = Annotated[StrictFloat, Field(ge=0.0, lt=1.0, allow_inf_nan=False)]
 
 
 def _none_is_empty(value: Any) -> Any:
@@ -280,6 +281,12 @@ class OnlineBudget:
     """``model.learning_rate``; 0: the preset's (``adapt``: the preset's finetune learning rate)."""
     batch_size: NonNegativeInt = 0
     """``model.batch_size``; 0: the preset's (``adapt``: the preset's finetune batch size)."""
+    gradient_steps_per_update: NonNegativeInt = 0
+    """``model.gradient_steps_per_update``: > 0, every (re)training is this many mini-batch steps from
+    the current weights, whatever the buffer's size (``epochs_per_update`` is then unused); 0: epochs."""
+    recent_fraction: Share = 0.0
+    """``model.recent_fraction``: with ``gradient_steps_per_update``, the share of every batch drawn from
+    the transitions since the previous (re)training (after a fault: the changed robot's); 0: uniform."""
 
 
 @schema_dataclass(frozen=True, config=STRICT_KEYS, kw_only=True)
@@ -304,6 +311,11 @@ def budget_problems(key: str, budget: OnlineBudget, episode_steps: int) -> list[
         problems.append(
             f"{key}.train_every ({budget.train_every}) must be <= {key}.steps ({budget.steps}): "
             "the model would never be (re)trained"
+        )
+    if budget.recent_fraction > 0 and budget.gradient_steps_per_update == 0:
+        problems.append(
+            f"{key}.recent_fraction ({budget.recent_fraction}) needs {key}.gradient_steps_per_update > 0: "
+            "the epoch schedule draws every transition once per epoch"
         )
     if budget.steps < episode_steps:
         problems.append(

@@ -180,6 +180,9 @@ class TrainConfig:
     episode and average the per-step losses (1: the plain one-step loss)."""
     validation_fraction: float = 0.2
     """Fraction of episodes held out for validation (whole episodes, chosen by seeded hash)."""
+    validation_block: int = 0
+    """> 0: hold out blocks of this many consecutive steps of an episode instead of whole episodes
+    (:func:`gn_model.training.split_by_episode`), so the newest episode is mostly trained on; 0: episodes."""
     seed: int = 0
     """Seed of the episode split, the shuffling and the noise."""
     grad_clip_norm: float = 0.0
@@ -192,6 +195,8 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.epochs < 0 or self.batch_size < 1 or self.rollout_steps < 1 or self.gradient_steps < 0:
             raise ValueError("epochs and gradient_steps must be >= 0, batch_size and rollout_steps >= 1")
+        if self.validation_block < 0:
+            raise ValueError("validation_block must be >= 0")
         if not 0.0 <= self.recent_fraction < 1.0:
             raise ValueError("recent_fraction must be in [0, 1)")
         if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
@@ -231,6 +236,12 @@ class ModelNodeConfig:
     recent_fraction: float = 0.0
     """With ``gradient_steps_per_update``: share of every batch drawn from the transitions that arrived
     since the previous retraining (0: uniform over the buffer)."""
+    validation_block: int = 100
+    """Steps per block of the validation split: every (re)training holds out ``validation_fraction``
+    of the blocks of this many consecutive steps (chosen by seeded hash; a block keeps its side as the
+    buffer grows); 0: whole episodes, as offline. Online, an episode is often all the data of the
+    robot as it is now (a fault at an episode's start, one retraining per episode): held out whole,
+    the model would never train on it."""
     first_training_when_idle: float = 2.0
     """Seconds without a new transition after which a node that has no weights yet trains on what it
     has (at least 2 transitions) instead of waiting for ``train_every``: a lockstep controller waiting
@@ -267,6 +278,8 @@ class ModelNodeConfig:
             raise ValueError("train_every and epochs_per_update must be >= 1, batch_size >= 0")
         if self.first_training_when_idle < 0:
             raise ValueError("first_training_when_idle must be >= 0")
+        if self.validation_block < 0:
+            raise ValueError("validation_block must be >= 0 (0: whole episodes)")
         if self.gradient_steps_per_update < 0 or not 0.0 <= self.recent_fraction < 1.0:
             raise ValueError("gradient_steps_per_update must be >= 0 and recent_fraction in [0, 1)")
         if not (math.isfinite(self.learning_rate) and self.learning_rate >= 0):
@@ -282,6 +295,7 @@ PARAMETER_RANGES: dict[str, tuple[float, float]] = {
     "epochs_per_update": (1, 10**6),
     "gradient_steps_per_update": (0, 10**9),
     "recent_fraction": (0.0, 0.99),
+    "validation_block": (0, 10**9),
     "first_training_when_idle": (0.0, 3600.0),
     "batch_size": (0, 10**6),
     "learning_rate": (0.0, 10.0),

@@ -57,6 +57,7 @@ class ModelNode(Node):
             epochs=config.epochs_per_update,
             gradient_steps=config.gradient_steps_per_update,
             recent_fraction=config.recent_fraction,
+            validation_block=config.validation_block,
             batch_size=config.batch_size or self.preset.train.batch_size,
             learning_rate=config.learning_rate or self.preset.train.learning_rate,
             seed=config.seed,
@@ -282,7 +283,8 @@ class ModelNode(Node):
         self.training_s_total += spent
         self.get_logger().info(
             f"weights v{self.version}: train {self.train_loss:.4g} validation {self.validation_loss:.4g} "
-            f"({spent:.1f} s, {result.gradient_steps} gradient steps)"
+            f"({spent:.1f} s, {result.gradient_steps} gradient steps; trained on {result.train_transitions} "
+            f"transitions, {result.validation_transitions} held out)"
         )
 
     def publish_weights(self) -> None:

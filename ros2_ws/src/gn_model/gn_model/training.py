@@ -108,33 +108,61 @@ _FIELDS = ("episodes", "steps", "states", "actions", "next_states")
 
 
 def split_by_episode(
-    episodes: np.ndarray, validation_fraction: float, seed: int, steps: np.ndarray | None = None
+    episodes: np.ndarray,
+    validation_fraction: float,
+    seed: int,
+    steps: np.ndarray | None = None,
+    block_steps: int = 0,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Boolean masks ``(train [T], validation [T])`` holding out whole episodes.
+    """Boolean masks ``(train [T], validation [T])`` holding out whole episodes, or whole blocks.
 
     Episode e is held out when a seeded hash of (seed, e) falls below the fraction, so an
     episode stays on its side as the data set grows. With a fraction > 0 and no episode drawn
     at least one is held out (the one with the lowest hash); with a single episode its last
     ``validation_fraction`` of transitions (by ``steps``, else by position) is held out instead.
+
+    ``block_steps`` > 0 (needs ``steps``): the unit held out is a block of that many consecutive steps
+    of one episode (steps ``[k * block_steps, (k + 1) * block_steps)``), hashed from (seed, e, k), so
+    every episode, the newest included, is mostly trained on. Online, whole episodes are a poor unit: with
+    a few 1000-step episodes in the buffer, the one held out can be all the data of a changed robot.
     """
     episodes = np.asarray(episodes, dtype=np.int64)
     validation = np.zeros(len(episodes), dtype=bool)
     if validation_fraction <= 0 or len(episodes) == 0:
         return ~validation, validation
-    unique = np.unique(episodes)
+    if block_steps < 0:
+        raise ValueError(f"block_steps must be >= 0, got {block_steps}")
+    if block_steps > 0:
+        if steps is None:
+            raise ValueError("block_steps needs the transitions' steps")
+        blocks = np.asarray(steps, dtype=np.int64) // block_steps
+        groups = np.stack([episodes, blocks], axis=1)
+    else:
+        groups = episodes[:, None]
+    unique, group_of = np.unique(groups, axis=0, return_inverse=True)
+    group_of = group_of.reshape(-1)
     if len(unique) == 1:
         order = np.argsort(steps, kind="stable") if steps is not None else np.arange(len(episodes))
         held = max(1, int(round(validation_fraction * len(episodes))))
         validation[order[len(episodes) - held :]] = True
         return ~validation, validation
-    draws = np.array([np.random.default_rng([seed, int(e) & 0xFFFFFFFF, int(e) >> 32]).random() for e in unique])
-    held_out = unique[draws < validation_fraction]
-    if len(held_out) == 0:
-        held_out = unique[[int(np.argmin(draws))]]
-    if len(held_out) == len(unique):
-        held_out = held_out[held_out != unique[int(np.argmax(draws))]]
-    validation = np.isin(episodes, held_out)
+    draws = np.array([np.random.default_rng([seed, *_words(key)]).random() for key in unique])
+    held_out = draws < validation_fraction
+    if not held_out.any():
+        held_out[int(np.argmin(draws))] = True
+    if held_out.all():
+        held_out[int(np.argmax(draws))] = False
+    validation = held_out[group_of]
     return ~validation, validation
+
+
+def _words(key: np.ndarray) -> list[int]:
+    """A group key (episode[, block]) as the non-negative 32-bit words a seed sequence takes; an episode
+    alone gives the words it always gave, so splits by whole episodes are those of earlier versions."""
+    words = []
+    for value in key.tolist():
+        words += [int(value) & 0xFFFFFFFF, int(value) >> 32]
+    return words
 
 
 @dataclass(frozen=True)
@@ -210,7 +238,9 @@ class Trainer:
         config, model = self.config, self.model
         if len(data) < 2:
             raise ValueError(f"need at least 2 transitions to train, got {len(data)}")
-        split = split_by_episode(data.episodes, config.validation_fraction, config.seed, data.steps)
+        split = split_by_episode(
+            data.episodes, config.validation_fraction, config.seed, data.steps, config.validation_block
+        )
         train_mask, validation_mask = split
         train, validation = data.subset(train_mask), data.subset(validation_mask)
         if fit_normaliser is None:
