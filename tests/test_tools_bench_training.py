@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from gn_tools.bench.training import Schedule, format_table, main
@@ -41,3 +42,56 @@ def test_tiny_replay_writes_every_update_and_resumes(tmp_path: Path, capsys: pyt
     assert "0 run(s) to do" in capsys.readouterr().out
     assert main([*arguments[:-2], "--transitions", "900", "--out", str(out)]) == 2
     assert "| mlp_tuned | epochs:1 |" in format_table(report)
+
+
+def test_schedules_take_a_validation_block() -> None:
+    assert Schedule.parse("epochs:20@100") == Schedule(epochs=20, validation_block=100)
+    assert Schedule.parse("steps:50:0.5@25").name == "steps:50:0.5@25"
+    for bad in ("epochs:20@0", "epochs:20@", "epochs:20@x"):
+        with pytest.raises(ValueError, match="bad schedule"):
+            Schedule.parse(bad)
+
+
+def test_replay_of_a_recorded_run_fine_tunes_a_checkpoint(tmp_path: Path) -> None:
+    """--stream / --init: a recorded buffer (200-step episodes, as a live run's but shorter) replayed from a
+    checkpoint; a split by blocks trains on more of it than one by whole episodes, the test set is the rest."""
+    from gn_model.buffer import TransitionBuffer
+    from gn_model.presets import build_model
+    from gn_model.serialisation import save_checkpoint
+    from gn_model.training import TrainConfig, Trainer
+    from gn_robot.topology import robot_topology
+    from gn_tools.collect import collect_transitions
+
+    recorded = collect_transitions("half_cheetah", 800, seed=5, episode_steps=200)
+    with TransitionBuffer(tmp_path / "model", recorded.states.shape[1], recorded.actions.shape[1]) as buffer:
+        for row in range(len(recorded)):
+            buffer.append(
+                int(recorded.episodes[row]),
+                int(recorded.steps[row]),
+                recorded.states[row],
+                recorded.actions[row],
+                recorded.next_states[row],
+            )
+    model = build_model("mlp", "mlp_tuned", robot_topology("half_cheetah"), "cpu", seed=0)
+    Trainer(model, TrainConfig(epochs=1, batch_size=64)).fit(recorded.subset(slice(0, 200)))
+    checkpoint = tmp_path / "healthy.pt"
+    save_checkpoint(checkpoint, model)
+
+    out = tmp_path / "replay.json"
+    arguments = [
+        "--stream", str(tmp_path / "model"), "--init", str(checkpoint), "--schedules", "epochs:1,epochs:1@50",
+        "--seeds", "0", "--transitions", "600", "--train-every", "600", "--horizon", "5", "--out", str(out),
+    ]  # fmt: skip
+    assert main(arguments) == 0
+    report = json.loads(out.read_text())
+    assert report["settings"]["stream"] == str((tmp_path / "model").resolve())
+    whole, blocks = (report["runs"][f"{checkpoint}|{name}|0"] for name in ("epochs:1", "epochs:1@50"))
+    assert whole["preset"] == blocks["preset"] == "mlp_tuned"
+    assert [u["buffer"] for u in whole["updates"]] == [600]
+    assert whole["updates"][0]["train_transitions"] <= 400  # at least one of the three episodes held out
+    assert blocks["updates"][0]["train_transitions"] > whole["updates"][0]["train_transitions"]
+    assert all(np.isfinite(r["final_horizon_step"]) for r in (whole, blocks))
+    # bad input: a stream with nothing left to test on, --init without --stream
+    assert main([*arguments[:-6], "--transitions", "800", "--train-every", "400", "--out", str(tmp_path / "b")]) == 2
+    with pytest.raises(SystemExit):
+        main(["--init", str(checkpoint)])

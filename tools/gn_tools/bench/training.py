@@ -10,6 +10,16 @@ schedule:
 * ``steps:K[:R]``: K mini-batch steps whatever the buffer's size (``gradient_steps_per_update``), a
   share R of every batch from the transitions new since the last update (``recent_fraction``).
 
+A schedule may end in ``@B``: the trainer's validation split holds out blocks of B consecutive steps
+instead of whole episodes (``validation_block``, the model node's online default 100).
+
+**Replaying a recorded run** (``--stream DIR --init CHECKPOINT``): the stream is the transitions of a
+run's model ``data_dir`` (e.g. ``<run>/model`` of a live-fault experiment), in the order the robot made
+them; the model starts from ``CHECKPOINT`` (its preset is the checkpoint's, its normaliser kept) and
+trains with its preset's fine-tuning values, as an experiment's fine-tuning run does; the test set is
+the run's transitions after the first ``--transitions`` (after a live fault: the changed robot's next
+steps, which no update saw).
+
 After every update the model's one-step and H-step open-loop errors on a held-out healthy test set
 (another seed) are measured (normalised: MSE over the varying dimensions / variance of the true
 change; see ``scripts/bench_model``), with the update's wall time and the training throughput. Every
@@ -42,28 +52,37 @@ class Schedule:
     epochs: int = 0
     gradient_steps: int = 0
     recent_fraction: float = 0.0
+    validation_block: int = 0
+    """> 0: the validation split holds out blocks of this many steps (``@B``); 0: whole episodes."""
 
     @property
     def name(self) -> str:
+        block = f"@{self.validation_block}" if self.validation_block else ""
         if self.gradient_steps:
             recent = f":{self.recent_fraction:g}" if self.recent_fraction else ""
-            return f"steps:{self.gradient_steps}{recent}"
-        return f"epochs:{self.epochs}"
+            return f"steps:{self.gradient_steps}{recent}{block}"
+        return f"epochs:{self.epochs}{block}"
 
     @classmethod
     def parse(cls, text: str) -> Schedule:
-        """``epochs:E`` or ``steps:K[:R]``; ValueError with the expected form."""
-        parts = text.strip().split(":")
+        """``epochs:E[@B]`` or ``steps:K[:R][@B]``; ValueError with the expected form."""
+        schedule, separator, block_text = text.strip().partition("@")
+        parts = schedule.split(":")
         try:
-            if parts[0] == "epochs" and len(parts) == 2 and int(parts[1]) >= 1:
-                return cls(epochs=int(parts[1]))
-            if parts[0] == "steps" and len(parts) in (2, 3) and int(parts[1]) >= 1:
-                recent = float(parts[2]) if len(parts) == 3 else 0.0
-                if 0.0 <= recent < 1.0:
-                    return cls(gradient_steps=int(parts[1]), recent_fraction=recent)
+            block = int(block_text) if separator else 0
+            if block >= 1 or not separator:
+                if parts[0] == "epochs" and len(parts) == 2 and int(parts[1]) >= 1:
+                    return cls(epochs=int(parts[1]), validation_block=block)
+                if parts[0] == "steps" and len(parts) in (2, 3) and int(parts[1]) >= 1:
+                    recent = float(parts[2]) if len(parts) == 3 else 0.0
+                    if 0.0 <= recent < 1.0:
+                        return cls(gradient_steps=int(parts[1]), recent_fraction=recent, validation_block=block)
         except ValueError:
             pass
-        raise ValueError(f"bad schedule {text!r}: expected epochs:E (E >= 1) or steps:K[:R] (K >= 1, 0 <= R < 1)")
+        raise ValueError(
+            f"bad schedule {text!r}: expected epochs:E (E >= 1) or steps:K[:R] (K >= 1, 0 <= R < 1), "
+            "optionally followed by @B (validation blocks of B >= 1 steps)"
+        )
 
 
 @dataclass(frozen=True)
@@ -88,6 +107,41 @@ class TrainingBenchConfig:
     """Open-loop horizon of the multi-step error."""
     threads: int = 1
     """torch.set_num_threads."""
+    stream: str = ""
+    """A model ``data_dir`` whose transitions are the stream (and, after ``transitions``, the test set);
+    '' : collected from the simulator core."""
+    init: tuple[str, ...] = ()
+    """With ``stream``: checkpoints to fine-tune from (each its own preset; replaces ``presets``)."""
+
+    def settings(self) -> dict:
+        """What a report's runs must share (a replay's keys only when replaying: older reports resume)."""
+        settings = {
+            "robot": self.robot,
+            "transitions": self.transitions,
+            "train_every": self.train_every,
+            "test_transitions": self.test_transitions,
+            "horizon": self.horizon,
+            "threads": self.threads,
+        }
+        if self.stream:
+            settings.update(stream=str(Path(self.stream).resolve()), init=[str(Path(p).resolve()) for p in self.init])
+            del settings["test_transitions"]  # the test set is the rest of the stream
+        return settings
+
+
+def recorded_stream(data_dir: str | Path, transitions: int) -> tuple[object, object]:
+    """``(stream, test)``: the first ``transitions`` of a model ``data_dir`` in the order they were made
+    (episode, step), and the rest; ValueError if there is no rest."""
+    from gn_model.buffer import TransitionBuffer
+
+    if not Path(data_dir).is_dir():
+        raise ValueError(f"--stream {data_dir}: no such directory (a model data_dir, e.g. <run>/model)")
+    with TransitionBuffer(data_dir) as buffer:
+        data = buffer.snapshot()
+    data = data.subset(np.lexsort((data.steps, data.episodes)))
+    if len(data) <= transitions:
+        raise ValueError(f"--stream {data_dir} has {len(data)} transitions: --transitions must be fewer")
+    return data.subset(np.arange(transitions)), data.subset(np.arange(transitions, len(data)))
 
 
 def run_one(
@@ -97,29 +151,40 @@ def run_one(
     import torch
 
     from gn_model.presets import build_model, preset
+    from gn_model.serialisation import load_checkpoint
     from gn_model.training import Trainer
     from gn_robot.topology import robot_topology
     from gn_tools.bench.model import error_scales, evaluate
     from gn_tools.collect import collect_transitions
 
     torch.set_num_threads(config.threads)
-    stream = collect_transitions(config.robot, config.transitions, seed, 200, "mixed")
-    test = collect_transitions(config.robot, config.test_transitions, seed + 1, 200, "mixed", first_episode=10000)
+    if config.stream:
+        stream, test = recorded_stream(config.stream, config.transitions)
+    else:
+        stream = collect_transitions(config.robot, config.transitions, seed, 200, "mixed")
+        test = collect_transitions(config.robot, config.test_transitions, seed + 1, 200, "mixed", first_episode=10000)
     scales = error_scales(test, config.horizon)
-    chosen = preset(preset_name)
+    if preset_name in config.init:  # a checkpoint: fine-tuned with its preset's values, its normaliser kept
+        model = load_checkpoint(preset_name, "cpu")
+        chosen = preset(model.config.preset)
+        base, fit_normaliser = chosen.finetune, None
+    else:
+        chosen = preset(preset_name)
+        model = build_model(chosen.model.architecture, preset_name, robot_topology(config.robot), "cpu", seed=seed)
+        base, fit_normaliser = chosen.train, True
     train_config = dataclasses.replace(
-        chosen.train,
+        base,
         epochs=schedule.epochs,
         gradient_steps=schedule.gradient_steps,
         recent_fraction=schedule.recent_fraction,
+        validation_block=schedule.validation_block,
         seed=seed,
     )
-    model = build_model(chosen.model.architecture, preset_name, robot_topology(config.robot), "cpu", seed=seed)
     updates = []
     for size in range(config.train_every, config.transitions + 1, config.train_every):
         data = stream.subset(np.arange(size))
         trainer = Trainer(model, train_config)  # one seed for every update, as in the node (a stable split)
-        result = trainer.fit(data, fit_normaliser=True, recent=min(config.train_every, size))
+        result = trainer.fit(data, fit_normaliser=fit_normaliser, recent=min(config.train_every, size))
         errors = evaluate(model, test, scales)
         updates.append(
             {
@@ -128,6 +193,7 @@ def run_one(
                 "gradient_steps": result.gradient_steps,
                 "transitions_per_second": result.transitions_per_second,
                 "validation_mse": result.validation_mse,
+                "train_transitions": result.train_transitions,
                 "one_step": errors["one_step"]["norm"],
                 "horizon_step": errors[f"{config.horizon}_step"]["norm"],
             }
@@ -138,7 +204,7 @@ def run_one(
             f"{config.horizon}-step {updates[-1]['horizon_step']:.4f}"
         )
     return {
-        "preset": preset_name,
+        "preset": model.config.preset if preset_name in config.init else preset_name,
         "schedule": schedule.name,
         "seed": seed,
         "training_s": sum(u["seconds"] for u in updates),
@@ -193,14 +259,7 @@ def run_benchmark(config: TrainingBenchConfig, out: Path, command: str, log: Cal
     import torch
 
     report = json.loads(out.read_text()) if out.exists() else {}
-    settings = {
-        "robot": config.robot,
-        "transitions": config.transitions,
-        "train_every": config.train_every,
-        "test_transitions": config.test_transitions,
-        "horizon": config.horizon,
-        "threads": config.threads,
-    }
+    settings = config.settings()
     if report and report.get("settings") != settings:
         raise ValueError(f"{out} holds runs of other settings ({report.get('settings')}); use another --out")
     report.setdefault("settings", settings)
@@ -209,7 +268,7 @@ def run_benchmark(config: TrainingBenchConfig, out: Path, command: str, log: Cal
     todo = [
         (name, schedule, seed)
         for seed in config.seeds
-        for name in config.presets
+        for name in (config.init or config.presets)
         for schedule in config.schedules
         if _key(name, schedule.name, seed) not in report["runs"]
     ]
@@ -275,6 +334,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--test-transitions", type=int, default=defaults.test_transitions)
     parser.add_argument("--horizon", type=int, default=defaults.horizon)
     parser.add_argument("--threads", type=int, default=defaults.threads)
+    parser.add_argument(
+        "--stream",
+        type=Path,
+        metavar="DIR",
+        help="replay a recorded run: the transitions of this model data_dir (e.g. <run>/model) are the stream, "
+        "those after --transitions the test set",
+    )
+    parser.add_argument(
+        "--init",
+        action="append",
+        default=[],
+        metavar="CHECKPOINT",
+        help="with --stream: fine-tune this checkpoint (its preset's fine-tuning values; one per preset) instead "
+        "of training --presets from scratch; repeatable",
+    )
     parser.add_argument("--out", type=Path, help="JSON report (default runs/bench_training-<robot>.json); resumed")
     parser.add_argument(
         "--table", type=Path, nargs="+", metavar="REPORT", help="only print the table of these reports (merged)"
@@ -307,6 +381,11 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--presets, --schedules and --seeds need at least one value each")
     if not 2 <= args.train_every <= args.transitions:
         parser.error("--train-every must be in [2, --transitions]")
+    if args.init and not args.stream:
+        parser.error("--init needs --stream (a recorded run to fine-tune on)")
+    missing = [path for path in args.init if not Path(path).is_file()]
+    if missing:
+        parser.error(f"--init: no such checkpoint {', '.join(map(str, missing))}")
     config = TrainingBenchConfig(
         robot=args.robot,
         presets=presets,
@@ -317,6 +396,8 @@ def main(argv: list[str] | None = None) -> int:
         test_transitions=args.test_transitions,
         horizon=args.horizon,
         threads=args.threads,
+        stream=str(args.stream or ""),
+        init=tuple(str(path) for path in args.init),
     )
     out = args.out or Path(os.environ.get("GN_REPO", ".")) / "runs" / f"bench_training-{args.robot}.json"
     command = " ".join(["scripts/bench_training", *(argv if argv is not None else sys.argv[1:])])
