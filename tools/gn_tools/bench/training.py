@@ -180,6 +180,7 @@ def run_one(
         validation_block=schedule.validation_block,
         seed=seed,
     )
+    label = model.config.preset if preset_name in config.init else preset_name
     updates = []
     for size in range(config.train_every, config.transitions + 1, config.train_every):
         data = stream.subset(np.arange(size))
@@ -199,12 +200,12 @@ def run_one(
             }
         )
         log(
-            f"[bench_training] {preset_name} {schedule.name} seed {seed}: buffer {size}, "
+            f"[bench_training] {label} {schedule.name} seed {seed}: buffer {size}, "
             f"{result.gradient_steps} steps in {result.seconds:.1f} s, test 1-step {updates[-1]['one_step']:.4f}, "
             f"{config.horizon}-step {updates[-1]['horizon_step']:.4f}"
         )
     return {
-        "preset": model.config.preset if preset_name in config.init else preset_name,
+        "preset": label,
         "schedule": schedule.name,
         "seed": seed,
         "training_s": sum(u["seconds"] for u in updates),
