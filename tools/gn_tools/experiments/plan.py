@@ -459,11 +459,15 @@ def describe_run(planned: PlannedRun) -> str:
         "fine_tune": "fine-tuning the healthy model",
         "scratch": "from scratch",
     }[planned.role]
-    training = (
-        "never retrained"
-        if model["train_every"] == FROZEN_TRAIN_EVERY
-        else f"retrained every {model['train_every']} ({model['epochs_per_update']} epochs)"
-    )
+    if model["train_every"] == FROZEN_TRAIN_EVERY:
+        training = "never retrained"
+    elif model.get("gradient_steps_per_update"):
+        recent = model.get("recent_fraction", 0.0)
+        share = f", {recent:.0%} of each batch from the new transitions" if recent else ""
+        steps = model["gradient_steps_per_update"]
+        training = f"retrained every {model['train_every']} ({steps} gradient steps{share})"
+    else:
+        training = f"retrained every {model['train_every']} ({model['epochs_per_update']} epochs)"
     return (
         f"{planned.name}: {planned.robot}{' / ' + planned.task if planned.task else ''}, {planned.model.label} "
         f"{what}, {planned.steps} steps, {planned.params['gn_mpc']['random_steps']} random, {training}"
