@@ -21,7 +21,13 @@ from ros_helpers import REPO
 from gn_model.config import TrainConfig
 from gn_tools.experiments.cli import main
 from gn_tools.experiments.config import build_experiment, load_tasks, parse_experiment
-from gn_tools.experiments.plan import FROZEN_TRAIN_EVERY, PresetTraining, plan_runs, reused_checkpoints
+from gn_tools.experiments.plan import (
+    FROZEN_TRAIN_EVERY,
+    PresetTraining,
+    describe_run,
+    plan_runs,
+    reused_checkpoints,
+)
 from gn_tools.experiments.records import mpc_weights_timing, policy_start_step
 from gn_tools.experiments.report import binned_returns, policy_episodes, return_statistics
 from gn_tools.experiments.schema import KINDS, ExperimentError, ModelChoice
@@ -194,6 +200,7 @@ def test_a_fixed_step_budget_with_recent_data_reaches_the_model_node(tmp_path: P
                 300,
                 0.5,
             )
+            assert "(300 gradient steps, 50% of each batch from the new transitions)" in describe_run(run)
         else:  # the healthy training keeps its own (train.*) schedule
             assert "gradient_steps_per_update" not in run.params["gn_model"]
 
