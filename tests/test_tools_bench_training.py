@@ -47,6 +47,7 @@ def test_tiny_replay_writes_every_update_and_resumes(tmp_path: Path, capsys: pyt
 def test_schedules_take_a_validation_block() -> None:
     assert Schedule.parse("epochs:20@100") == Schedule(epochs=20, validation_block=100)
     assert Schedule.parse("steps:50:0.5@25").name == "steps:50:0.5@25"
+    assert Schedule.parse("epochs:3@all").name == "epochs:3@all"  # nothing held out
     for bad in ("epochs:20@0", "epochs:20@", "epochs:20@x"):
         with pytest.raises(ValueError, match="bad schedule"):
             Schedule.parse(bad)
@@ -79,8 +80,9 @@ def test_replay_of_a_recorded_run_fine_tunes_a_checkpoint(tmp_path: Path) -> Non
 
     out = tmp_path / "replay.json"
     arguments = [
-        "--stream", str(tmp_path / "model"), "--init", str(checkpoint), "--schedules", "epochs:1,epochs:1@50",
-        "--seeds", "0", "--transitions", "600", "--train-every", "600", "--horizon", "5", "--out", str(out),
+        "--stream", str(tmp_path / "model"), "--init", str(checkpoint),
+        "--schedules", "epochs:1,epochs:1@50,epochs:1@all", "--seeds", "0",
+        "--transitions", "600", "--train-every", "600", "--horizon", "5", "--out", str(out),
     ]  # fmt: skip
     assert main(arguments) == 0
     report = json.loads(out.read_text())
@@ -90,6 +92,7 @@ def test_replay_of_a_recorded_run_fine_tunes_a_checkpoint(tmp_path: Path) -> Non
     assert [u["buffer"] for u in whole["updates"]] == [600]
     assert whole["updates"][0]["train_transitions"] <= 400  # at least one of the three episodes held out
     assert blocks["updates"][0]["train_transitions"] > whole["updates"][0]["train_transitions"]
+    assert report["runs"][f"{checkpoint}|epochs:1@all|0"]["updates"][0]["train_transitions"] == 600
     assert all(np.isfinite(r["final_horizon_step"]) for r in (whole, blocks))
     # bad input: a stream with nothing left to test on, --init without --stream
     assert main([*arguments[:-6], "--transitions", "800", "--train-every", "400", "--out", str(tmp_path / "b")]) == 2

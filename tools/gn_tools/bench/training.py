@@ -11,7 +11,8 @@ schedule:
   share R of every batch from the transitions new since the last update (``recent_fraction``).
 
 A schedule may end in ``@B``: the trainer's validation split holds out blocks of B consecutive steps
-instead of whole episodes (``validation_block``, the model node's online default 100).
+instead of whole episodes (``validation_block``); ``@all``: nothing is held out, every update trains on
+the whole buffer (``validation_fraction`` 0; the test set is the only held-out data).
 
 **Replaying a recorded run** (``--stream DIR --init CHECKPOINT``): the stream is the transitions of a
 run's model ``data_dir`` (e.g. ``<run>/model`` of a live-fault experiment), in the order the robot made
@@ -44,6 +45,9 @@ import numpy as np
 from gn_tools.jsonio import write_json
 from gn_tools.provenance import commit, machine
 
+NO_HOLDOUT = -1
+"""``Schedule.validation_block`` of ``@all``: no validation split."""
+
 
 @dataclass(frozen=True)
 class Schedule:
@@ -53,11 +57,18 @@ class Schedule:
     gradient_steps: int = 0
     recent_fraction: float = 0.0
     validation_block: int = 0
-    """> 0: the validation split holds out blocks of this many steps (``@B``); 0: whole episodes."""
+    """> 0: the validation split holds out blocks of this many steps (``@B``); 0: whole episodes;
+    :data:`NO_HOLDOUT` (``@all``): nothing is held out."""
 
     @property
     def name(self) -> str:
-        block = f"@{self.validation_block}" if self.validation_block else ""
+        block = (
+            "@all"
+            if self.validation_block == NO_HOLDOUT
+            else f"@{self.validation_block}"
+            if self.validation_block
+            else ""
+        )
         if self.gradient_steps:
             recent = f":{self.recent_fraction:g}" if self.recent_fraction else ""
             return f"steps:{self.gradient_steps}{recent}{block}"
@@ -69,8 +80,8 @@ class Schedule:
         schedule, separator, block_text = text.strip().partition("@")
         parts = schedule.split(":")
         try:
-            block = int(block_text) if separator else 0
-            if block >= 1 or not separator:
+            block = (NO_HOLDOUT if block_text == "all" else int(block_text)) if separator else 0
+            if block >= 1 or block == NO_HOLDOUT or not separator:
                 if parts[0] == "epochs" and len(parts) == 2 and int(parts[1]) >= 1:
                     return cls(epochs=int(parts[1]), validation_block=block)
                 if parts[0] == "steps" and len(parts) in (2, 3) and int(parts[1]) >= 1:
@@ -81,7 +92,7 @@ class Schedule:
             pass
         raise ValueError(
             f"bad schedule {text!r}: expected epochs:E (E >= 1) or steps:K[:R] (K >= 1, 0 <= R < 1), "
-            "optionally followed by @B (validation blocks of B >= 1 steps)"
+            "optionally followed by @B (validation blocks of B >= 1 steps) or @all (no validation split)"
         )
 
 
@@ -177,7 +188,8 @@ def run_one(
         epochs=schedule.epochs,
         gradient_steps=schedule.gradient_steps,
         recent_fraction=schedule.recent_fraction,
-        validation_block=schedule.validation_block,
+        validation_block=max(schedule.validation_block, 0),
+        validation_fraction=0.0 if schedule.validation_block == NO_HOLDOUT else base.validation_fraction,
         seed=seed,
     )
     label = model.config.preset if preset_name in config.init else preset_name
