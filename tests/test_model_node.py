@@ -94,8 +94,15 @@ def test_rejects_bad_parameters(tmp_path) -> None:  # noqa: ANN001
 
 def test_a_node_without_weights_trains_on_what_it_has_once_the_data_stops(tmp_path, ros_context) -> None:  # noqa: ANN001
     """A lockstep controller that waits for the first weights stops the data; train_every is never reached
-    (here 10^6), so after first_training_when_idle seconds the node trains on the transitions it has."""
-    params = {"architecture": "mlp", "train_every": 10**6, "epochs_per_update": 1, "first_training_when_idle": 1.0}
+    (here 10^6), so after first_training_when_idle seconds the node trains on the transitions it has (all of
+    them: validation_fraction 0 holds none out, and the weights carry no validation loss)."""
+    params = {
+        "architecture": "mlp",
+        "train_every": 10**6,
+        "epochs_per_update": 1,
+        "first_training_when_idle": 1.0,
+        "validation_fraction": 0.0,
+    }
     sim = start_node("gn_sim", "sim_node", {"seed": 2}, tmp_path / "sim.log")
     model = start_node("gn_model", "model_node", {**params, "data_dir": str(tmp_path / "a")}, tmp_path / "a.log")
     probe = Probe("idle_probe")
@@ -107,6 +114,9 @@ def test_a_node_without_weights_trains_on_what_it_has_once_the_data_stops(tmp_pa
         assert spin_until(probe, lambda: bool(probe.weights), 60.0), (tmp_path / "a.log").read_text()[-2000:]
         assert probe.weights[-1].version == 1 and probe.weights[-1].dataset_size == sent
         assert "no new transition for" in (tmp_path / "a.log").read_text()
+        assert np.isnan(probe.weights[-1].validation_loss)
+        trained = f"trained on {sent} transitions, 0 held out"  # logged just after the weights are published
+        assert spin_until(probe, lambda: trained in (tmp_path / "a.log").read_text(), 10.0), trained
     finally:
         probe.destroy_node()
         for process in (model, sim):

@@ -191,9 +191,11 @@ def test_a_fixed_step_budget_with_recent_data_reaches_the_model_node(tmp_path: P
     for run in plan_runs(plain, presets=PRESETS):
         assert "gradient_steps_per_update" not in run.params["gn_model"]
 
-    budget = ["adapt.gradient_steps_per_update=300", "adapt.recent_fraction=0.5"]
+    assert "validation_fraction" not in config_record(plain)["adapt"]
+    budget = ["adapt.gradient_steps_per_update=300", "adapt.recent_fraction=0.5", "adapt.validation_fraction=0.0"]
     fixed = build_experiment(str(write(tmp_path, minimal("fine_tuning"))), settings=budget)
     assert config_record(fixed)["adapt"]["recent_fraction"] == 0.5
+    assert config_record(fixed)["adapt"]["validation_fraction"] == 0.0
     for run in plan_runs(fixed, presets=PRESETS):
         if run.role in ("fine_tune", "scratch"):
             assert (run.params["gn_model"]["gradient_steps_per_update"], run.params["gn_model"]["recent_fraction"]) == (
@@ -201,8 +203,9 @@ def test_a_fixed_step_budget_with_recent_data_reaches_the_model_node(tmp_path: P
                 0.5,
             )
             assert "(300 gradient steps, 50% of each batch from the new transitions)" in describe_run(run)
+            assert run.params["gn_model"]["validation_fraction"] == 0.0
         else:  # the healthy training keeps its own (train.*) schedule
-            assert "gradient_steps_per_update" not in run.params["gn_model"]
+            assert not {"gradient_steps_per_update", "validation_fraction"} & set(run.params["gn_model"])
 
     with pytest.raises(ExperimentError, match="needs adapt.gradient_steps_per_update > 0"):
         build_experiment(str(write(tmp_path, minimal("fine_tuning"))), settings=["adapt.recent_fraction=0.5"])

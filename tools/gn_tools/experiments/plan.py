@@ -240,6 +240,8 @@ def training_params(budget: OnlineBudget, preset: PresetTraining, finetune: bool
     if budget.gradient_steps_per_update:  # only when set: the plans of outputs from before still resume
         values["gradient_steps_per_update"] = budget.gradient_steps_per_update
         values["recent_fraction"] = budget.recent_fraction
+    if budget.validation_fraction is not None:
+        values["validation_fraction"] = budget.validation_fraction
     return values
 
 

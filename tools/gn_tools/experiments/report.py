@@ -226,6 +226,8 @@ def config_record(config: ExperimentConfig) -> dict[str, Any]:
         if section and not section.get("gradient_steps_per_update") and not section.get("recent_fraction"):
             section.pop("gradient_steps_per_update", None)
             section.pop("recent_fraction", None)
+        if section and section.get("validation_fraction", 0) is None:
+            del section["validation_fraction"]
     record["models"] = [m.label for m in config.models]
     record["tasks"] = [asdict(t) for t in config.tasks]
     return json_ready(record)

@@ -287,6 +287,9 @@ class OnlineBudget:
     recent_fraction: Share = 0.0
     """``model.recent_fraction``: with ``gradient_steps_per_update``, the share of every batch drawn from
     the transitions since the previous (re)training (after a fault: the changed robot's); 0: uniform."""
+    validation_fraction: Share | None = None
+    """``model.validation_fraction``: share of the buffer held out for the validation loss (0: train on
+    every transition); unset: the node's default (0.2)."""
 
 
 @schema_dataclass(frozen=True, config=STRICT_KEYS, kw_only=True)

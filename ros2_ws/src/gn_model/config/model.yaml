@@ -10,6 +10,7 @@ gn_model:
     epochs_per_update: 30     # epochs of every (re)training (when gradient_steps_per_update is 0)
     gradient_steps_per_update: 0   # > 0: a fixed budget of mini-batch steps per retraining (warm start)
     recent_fraction: 0.0      # with the budget: share of each batch from the newest transitions
+    validation_fraction: 0.2  # share held out for the validation loss (0: train on everything)
     validation_block: 100     # steps per held-out block of the validation split (0: whole episodes)
     first_training_when_idle: 2.0   # s without new data and no weights yet: train on what there is
     batch_size: 0             # 0: the preset's (gn_best 64)

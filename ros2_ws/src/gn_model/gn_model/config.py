@@ -236,6 +236,10 @@ class ModelNodeConfig:
     recent_fraction: float = 0.0
     """With ``gradient_steps_per_update``: share of every batch drawn from the transitions that arrived
     since the previous retraining (0: uniform over the buffer)."""
+    validation_fraction: float = 0.2
+    """Share of the buffer held out for the validation loss at every (re)training; 0: the model trains on
+    every transition and reports no validation loss (replayed after a live fault, training on all of it with
+    ``recent_fraction`` 0.5 predicted the changed robot best: ``docs/results/training/README.md``)."""
     validation_block: int = 100
     """Steps per block of the validation split: every (re)training holds out ``validation_fraction``
     of the blocks of this many consecutive steps (chosen by seeded hash; a block keeps its side as the
@@ -280,6 +284,8 @@ class ModelNodeConfig:
             raise ValueError("first_training_when_idle must be >= 0")
         if self.validation_block < 0:
             raise ValueError("validation_block must be >= 0 (0: whole episodes)")
+        if not 0.0 <= self.validation_fraction <= 0.9:
+            raise ValueError("validation_fraction must be in [0, 0.9]")
         if self.gradient_steps_per_update < 0 or not 0.0 <= self.recent_fraction < 1.0:
             raise ValueError("gradient_steps_per_update must be >= 0 and recent_fraction in [0, 1)")
         if not (math.isfinite(self.learning_rate) and self.learning_rate >= 0):
@@ -295,6 +301,7 @@ PARAMETER_RANGES: dict[str, tuple[float, float]] = {
     "epochs_per_update": (1, 10**6),
     "gradient_steps_per_update": (0, 10**9),
     "recent_fraction": (0.0, 0.99),
+    "validation_fraction": (0.0, 0.9),
     "validation_block": (0, 10**9),
     "first_training_when_idle": (0.0, 3600.0),
     "batch_size": (0, 10**6),

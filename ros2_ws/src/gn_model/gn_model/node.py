@@ -57,6 +57,7 @@ class ModelNode(Node):
             epochs=config.epochs_per_update,
             gradient_steps=config.gradient_steps_per_update,
             recent_fraction=config.recent_fraction,
+            validation_fraction=config.validation_fraction,
             validation_block=config.validation_block,
             batch_size=config.batch_size or self.preset.train.batch_size,
             learning_rate=config.learning_rate or self.preset.train.learning_rate,
