@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -87,3 +88,15 @@ def test_export_refuses_clearly_and_copies_nothing(tmp_path: Path) -> None:
         timeout=60,
     )
     assert result.returncode == 2 and "no results.json" in result.stderr and not (tmp_path / "dest").exists()
+
+
+def test_a_stopped_experiment_exports_the_seeds_it_started(tmp_path: Path) -> None:
+    """An interrupted output lists every seed but has directories only for those that started."""
+    out = fake_output(tmp_path)
+    shutil.rmtree(out / "seed_1")
+    (out / "results.json").write_text(json.dumps({"status": "interrupted", "per_seed": {"0": "seed_0", "1": "seed_1"}}))
+    written = export(out, tmp_path / "partial")
+    assert "seed_0/results.json" in map(str, written) and not (tmp_path / "partial" / "seed_1").exists()
+    (out / "results.json").write_text(json.dumps({"status": "done", "per_seed": {"0": "seed_0", "1": "seed_1"}}))
+    with pytest.raises(ValueError, match="seed_1: listed in"):
+        export(out, tmp_path / "finished")

@@ -24,16 +24,20 @@ CHECKPOINT_PLACES = ("model/checkpoint.pt", "checkpoint.pt")
 
 
 def experiment_dirs(out: Path) -> list[Path]:
-    """The output itself and its seed directories (those its ``results.json`` lists)."""
+    """The output itself and its seed directories (those its ``results.json`` lists); of an unfinished
+    output only the seeds that started (a stopped experiment's later seeds have no directory yet)."""
     results = json.loads((out / "results.json").read_text())
-    return [out] + [out / relative for relative in (results.get("per_seed") or {}).values()]
+    seeds = [out / relative for relative in (results.get("per_seed") or {}).values()]
+    if results.get("status") != "done":
+        seeds = [directory for directory in seeds if directory.is_dir()]
+    return [out, *seeds]
 
 
 def export(out: Path, dest: Path, checkpoints: bool = False, force: bool = False) -> list[Path]:
     """Copy the small files of ``out`` into ``dest``; returns the files written (relative to ``dest``).
 
-    ValueError (nothing copied) if ``out`` is not a finished-or-running experiment output or ``dest``
-    already holds files and ``force`` is False."""
+    ValueError (nothing copied) if ``out`` is not a finished-or-running experiment output, a finished one
+    lacks a seed directory, or ``dest`` already holds files and ``force`` is False."""
     out, dest = Path(out), Path(dest)
     if not (out / "results.json").is_file():
         raise ValueError(f"{out}: no results.json (not a scripts/experiment output)")
