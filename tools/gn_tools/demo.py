@@ -74,6 +74,19 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--iterations", type=int, default=2, help="CEM/MPPI iterations per plan")
     parser.add_argument("--train-every", type=int, default=1000, help="new transitions between retrainings")
     parser.add_argument("--epochs", type=int, default=15, help="epochs per retraining")
+    parser.add_argument(
+        "--gradient-steps",
+        type=int,
+        default=0,
+        help="> 0: every retraining is this many batches from the current weights instead of --epochs passes",
+    )
+    parser.add_argument(
+        "--recent-fraction",
+        type=float,
+        default=0.0,
+        help="with --gradient-steps: share of each batch from the transitions since the last retraining "
+        "(0.5 adapted fastest to a live fault in a replay: docs/results/training/README.md)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="seed of the simulator, the model and the planner")
     parser.add_argument(
         "--window", type=int, default=250, help="steps of the moving return window (scaled to a 1000-step episode)"
@@ -87,6 +100,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         parser.error("--random-steps must be between 0 and --steps")
     if args.schedule is None and not 0 < args.fault_at < args.steps:
         parser.error("--fault-at must be inside the run (0 < fault-at < steps)")
+    if args.gradient_steps < 0 or not 0.0 <= args.recent_fraction < 1.0:
+        parser.error("--gradient-steps must be >= 0 and --recent-fraction in [0, 1)")
+    if args.recent_fraction > 0 and args.gradient_steps == 0:
+        parser.error("--recent-fraction needs --gradient-steps > 0 (the epoch schedule draws every transition once)")
     return args
 
 
@@ -118,6 +135,8 @@ def overrides(args: argparse.Namespace, run_dir: Path) -> list[str]:
         f"model.data_dir:={run_dir / 'model'}",
         f"model.train_every:={args.train_every}",
         f"model.epochs_per_update:={args.epochs}",
+        f"model.gradient_steps_per_update:={args.gradient_steps}",
+        f"model.recent_fraction:={args.recent_fraction}",
         f"model.seed:={args.seed}",
         f"mpc.planner:={args.planner}",
         f"mpc.model:={args.model}",
