@@ -39,11 +39,15 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from gn_tools.jsonio import write_json
 from gn_tools.provenance import commit, machine
+
+if TYPE_CHECKING:
+    from gn_model.training import TransitionData
 
 NO_HOLDOUT = -1
 """``Schedule.validation_block`` of ``@all``: no validation split."""
@@ -62,13 +66,7 @@ class Schedule:
 
     @property
     def name(self) -> str:
-        block = (
-            "@all"
-            if self.validation_block == NO_HOLDOUT
-            else f"@{self.validation_block}"
-            if self.validation_block
-            else ""
-        )
+        block = {NO_HOLDOUT: "@all", 0: ""}.get(self.validation_block, f"@{self.validation_block}")
         if self.gradient_steps:
             recent = f":{self.recent_fraction:g}" if self.recent_fraction else ""
             return f"steps:{self.gradient_steps}{recent}{block}"
@@ -140,7 +138,7 @@ class TrainingBenchConfig:
         return settings
 
 
-def recorded_stream(data_dir: str | Path, transitions: int) -> tuple[object, object]:
+def recorded_stream(data_dir: str | Path, transitions: int) -> tuple[TransitionData, TransitionData]:
     """``(stream, test)``: the first ``transitions`` of a model ``data_dir`` in the order they were made
     (episode, step), and the rest; ValueError if there is no rest."""
     from gn_model.buffer import TransitionBuffer
