@@ -16,6 +16,7 @@ from typing import Any
 ARCHITECTURES = ("gn", "mlp")
 PRESET_NAMES = (
     "paper",
+    "paper_long",
     "gn_best",
     "gn_fast",
     "mlp",
@@ -260,7 +261,7 @@ class ModelNodeConfig:
     seed: int = 0
     """Seed of the weight initialisation, the episode split and the shuffling."""
     preset: str = ""
-    """Model preset (``paper``, ``gn_best``, ``gn_fast``, ``mlp``, ``mlp_tuned``, ``mlp_paper``, or a
+    """Model preset (``paper``, ``paper_long``, ``gn_best``, ``gn_fast``, ``mlp``, ``mlp_tuned``, ``mlp_paper``, or a
     candidate of ``docs/results/gn_candidates``: ``gn_link``, ``gn_mp3``, ``gn_decoders``, ``gn_rollout``,
     ``gn_mp3_decoders``, ``gn_fast_mp3``, ``gn_fast_decoders``, ``mlp_link``); '' : the architecture's default."""
     torch_threads: int = 1

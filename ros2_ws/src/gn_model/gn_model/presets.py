@@ -10,6 +10,8 @@ paper      gn    Section 3 as written: node 13 / edge 4 / global 10 features in 
                  the MLP's parameters as the paper reports (2.3 M vs 0.37 M, half-cheetah); SGD lr
                  1e-3 (the largest of 1e-4, 1e-3, 3e-3 that did not diverge); batch 128; 5 epochs
                  (the model costs ~20x gn_best per sample to train).
+paper_long gn    ``paper`` trained for the MLP's number of passes over the data (60 epochs, 20 to
+                 fine-tune, as ``mlp``): the paper's GN with the MLP's training budget in epochs.
 gn_best    gn    The GN we measured best for its planning cost (``scripts/bench_model``; half-cheetah,
                  10k transitions, one-step / 15-step normalised error on held-out episodes, each
                  change measured against the previous step): inputs and targets standardised (needed:
@@ -98,6 +100,14 @@ def _preset(name: str, model: ModelConfig, train: TrainConfig, finetune: TrainCo
     return Preset(dataclasses.replace(model, preset=name), train, finetune, description)
 
 
+_PAPER_MODEL = ModelConfig(
+    architecture="gn",
+    features=FeatureConfig(normalise=False, relative_positions=False, node_ids=False, joint_ids=False),
+    gn=GNConfig(hidden=(512, 512), edge_latent=64, node_latent=64, global_latent=64, final_global=True),
+)
+_PAPER_TRAIN = TrainConfig(
+    epochs=5, batch_size=128, learning_rate=1e-3, optimizer="sgd", loss="paper_l2", input_noise=0.01
+)
 _GN_BEST_MODEL = ModelConfig(
     architecture="gn",
     features=FeatureConfig(normalise=True, relative_positions=True, node_ids=True, joint_ids=True, clip=10.0),
@@ -120,14 +130,17 @@ _GN_BEST_FINETUNE = dataclasses.replace(_GN_BEST_TRAIN, epochs=20, learning_rate
 PRESETS: dict[str, Preset] = {
     "paper": _preset(
         "paper",
-        ModelConfig(
-            architecture="gn",
-            features=FeatureConfig(normalise=False, relative_positions=False, node_ids=False, joint_ids=False),
-            gn=GNConfig(hidden=(512, 512), edge_latent=64, node_latent=64, global_latent=64, final_global=True),
-        ),
-        TrainConfig(epochs=5, batch_size=128, learning_rate=1e-3, optimizer="sgd", loss="paper_l2", input_noise=0.01),
-        TrainConfig(epochs=3, batch_size=128, learning_rate=1e-3, optimizer="sgd", loss="paper_l2", input_noise=0.01),
+        _PAPER_MODEL,
+        _PAPER_TRAIN,
+        dataclasses.replace(_PAPER_TRAIN, epochs=3),
         "paper section 3: raw features, (512, 512) GN blocks, SGD on the L2 delta loss with input noise",
+    ),
+    "paper_long": _preset(
+        "paper_long",
+        _PAPER_MODEL,
+        dataclasses.replace(_PAPER_TRAIN, epochs=60),
+        dataclasses.replace(_PAPER_TRAIN, epochs=20),
+        "the paper preset trained for the MLP's 60 epochs (20 to fine-tune)",
     ),
     "gn_best": _preset(
         "gn_best",
