@@ -17,7 +17,7 @@ gn_model:
     learning_rate: 0.0        # 0: the preset's (gn_best 2e-3, cosine)
     init_weights: ""          # checkpoint to fine-tune from ("": data_dir's checkpoint, else from scratch)
     seed: 0
-    preset: ""                # "" = the architecture's default; paper | gn_best | gn_fast | mlp | mlp_tuned | mlp_paper, or a candidate (presets.py)
+    preset: ""                # "" = the architecture's default; paper | paper_long | gn_best | gn_fast | mlp | mlp_tuned | mlp_paper, or a candidate (presets.py)
     torch_threads: 1          # the simulator and the planner need the other cores
     flush_period: 0.5         # seconds between buffer writes (at most this much is lost on SIGKILL)
     refit_normaliser: true    # re-fit input/output scaling on the whole buffer at every retraining
