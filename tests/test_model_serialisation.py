@@ -93,6 +93,13 @@ def test_paper_preset_size_matches_the_paper() -> None:
     assert paper.train.input_noise > 0
 
 
+def test_paper_long_is_the_paper_gn_with_the_mlps_epochs() -> None:
+    paper, long, mlp = PRESETS["paper"], PRESETS["paper_long"], PRESETS["mlp"]
+    assert dataclasses.replace(long.model, preset="paper") == paper.model
+    assert dataclasses.replace(long.train, epochs=paper.train.epochs) == paper.train
+    assert (long.train.epochs, long.finetune.epochs) == (mlp.train.epochs, mlp.finetune.epochs)
+
+
 def test_architecture_defaults_and_mismatches() -> None:
     assert resolve_preset("gn").model.preset == DEFAULT_PRESETS["gn"] == "gn_best"
     assert resolve_preset("mlp").model.architecture == "mlp"
