@@ -937,3 +937,47 @@ def _scramble_key(msg: RobotState, rng: np.random.Generator) -> RobotState:
     msg = copy.deepcopy(msg)
     msg.episode, msg.step = int(rng.integers(10**6, 2**31)), int(rng.integers(1, 2**40))
     return msg
+
+
+def test_mpc_node_without_a_world_answers_only_states_of_a_known_robot(tmp_path, ros_context, monkeypatch) -> None:  # noqa: ANN001
+    """Before any ``robot_description`` the controller still checks a state against the graph of the robot it
+    names: the fuzz test once saw an action sized by a malformed state's joint names in that window."""
+    monkeypatch.chdir(tmp_path)
+    from rclpy.node import Node
+
+    from gn_ros.node_tools import ACTION_QOS, STATE_QOS
+
+    log_path = tmp_path / "mpc_node.log"
+    process = start_node("gn_mpc", "mpc_node", {"candidates": 16, "horizon": 3, "seed": 1}, log_path)
+    node = Node("mpc_no_world")
+    actions: list[Action] = []
+    node.create_subscription(Action, "gn_sim/action", actions.append, _deep(ACTION_QOS))
+    states_pub = node.create_publisher(RobotState, "gn_sim/state", STATE_QOS)
+    valid = _valid_trajectory(ROBOT, 3, 5, 1000)
+    ant = _valid_trajectory("ant", 3, 2, 1000)[1]
+    unknown = copy.deepcopy(valid[1])
+    unknown.robot, unknown.episode = "hexapod", 9001
+    extra_joint = copy.deepcopy(valid[2])
+    extra_joint.episode = 9002
+    extra_joint.joint_names = [*extra_joint.joint_names, "tail"]
+    extra_joint.joint_positions = [*extra_joint.joint_positions, 0.0]
+    extra_joint.joint_velocities = [*extra_joint.joint_velocities, 0.0]
+    try:
+        pending = {(s.episode, s.step): s for s in (valid[3], ant)}
+
+        def answered_all() -> bool:
+            for state in (unknown, extra_joint, *pending.values()):
+                states_pub.publish(state)
+            return all(any((a.episode, a.step) == key for a in actions) for key in pending)
+
+        assert spin_until(node, answered_all, 60.0), log_path.read_text()[-3000:]
+        spin_until(node, lambda: False, 1.0)  # take what is still in flight
+    finally:
+        node.destroy_node()
+        code = stop_node(process)
+    assert code == 0, log_path.read_text()[-3000:]
+    sizes = {(a.episode, a.step): len(a.action) for a in actions}
+    assert sizes[(valid[3].episode, valid[3].step)] == 6 and sizes[(ant.episode, ant.step)] == 8
+    assert not [a for a in actions if a.episode in (9001, 9002)], "a state of no known robot graph was answered"
+    text = log_path.read_text()
+    assert "refused state 900" in text  # said so (the warnings are throttled: one may stand for both)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import signal
+import time
 
 import numpy as np
 from ros_helpers import Probe, spin_until, start_node, stop_node
@@ -16,14 +17,26 @@ def _wait_for_model_node(probe) -> None:  # noqa: ANN001
     """Until a (new) model_node receives the waiting state: the simulator re-publishes it every
     action_timeout and the node reports the repeats it ignored, so a repeat proves reception."""
     probe.diagnostics.clear()
-    assert spin_until(
-        probe, lambda: int(probe.diagnostic_values("gn_model").get("ignored_states", 0)) >= 1, 60.0
-    ), "model_node receives no states"
+    assert spin_until(probe, lambda: int(probe.diagnostic_values("gn_model").get("ignored_states", 0)) >= 1, 60.0), (
+        "model_node receives no states"
+    )
 
 
 def _drive(probe, steps: int, rng: np.random.Generator) -> None:  # noqa: ANN001
     for _ in range(steps):
         probe.step(rng.uniform(-1, 1, 6))
+
+
+def _drive_until(probe, condition, rng: np.random.Generator, timeout: float = 150.0) -> bool:  # noqa: ANN001
+    """Wait for ``condition``, driving 100 more steps after every 15 s without it: a retraining comes
+    ``train_every`` transitions after the previous one started, which is late on a loaded machine (CI once
+    saw the first start at 406 instead of 300, so 700 steps never reached the second)."""
+    deadline = time.monotonic() + timeout
+    while not spin_until(probe, condition, 15.0):
+        if time.monotonic() > deadline:
+            return False
+        _drive(probe, 100, rng)
+    return True
 
 
 def _transitions_seen(probe) -> int:  # noqa: ANN001
@@ -42,10 +55,10 @@ def test_trains_publishes_and_survives_sigkill(tmp_path, ros_context) -> None:  
         assert spin_until(probe, lambda: bool(probe.states), 30.0)
         _wait_for_model_node(probe)
         _drive(probe, 700, rng)
-        sent = _transitions_seen(probe)
-        assert spin_until(probe, lambda: len({w.version for w in probe.weights}) >= 2, 90.0), (
+        assert _drive_until(probe, lambda: len({w.version for w in probe.weights}) >= 2, rng), (
             tmp_path / "model.log"
         ).read_text()[-3000:]
+        sent = _transitions_seen(probe)
         versions = [w.version for w in probe.weights]
         assert versions == sorted(versions) and versions[0] >= 1
         newest = probe.weights[-1]
@@ -70,12 +83,12 @@ def test_trains_publishes_and_survives_sigkill(tmp_path, ros_context) -> None:  
         assert probe.weights[-1].version >= before_kill_version
         # and it goes on learning from there
         _drive(probe, 350, rng)
-        sent = _transitions_seen(probe)
-        assert spin_until(probe, lambda: probe.weights[-1].version > before_kill_version, 90.0), (
+        assert _drive_until(probe, lambda: probe.weights[-1].version > before_kill_version, rng), (
             # seen once in CI beside an experiment: no retraining logged; say what the node had received
             f"sent {sent} transitions, node diagnostics {probe.diagnostic_values('gn_model')}; log: "
             + (tmp_path / "model2.log").read_text()[-2000:]
         )
+        sent = _transitions_seen(probe)
         assert stop_node(model) == 0  # SIGTERM: clean exit, buffer flushed
         with TransitionBuffer(data_dir) as on_disk:
             assert len(on_disk) == sent

@@ -150,3 +150,73 @@ def test_oracle_planned_half_cheetah_runs_faster_than_random_actions() -> None:
     print(f"planned {planned:.2f} m, random {np.round(baseline, 2)} m")
     # Random actions barely move (|dx| ~ 0.1 m in 1.25 s); the planned run must beat the best of them clearly.
     assert planned > max(baseline) + 0.5, (planned, baseline)
+
+
+_STRESS = """
+import sys, threading, time
+import numpy as np
+from gn_mpc.oracle import OracleModel
+from gn_sim.config import SimConfig
+from gn_sim.simulator import Simulator
+
+sim = Simulator(SimConfig())
+texts = [sim.mjcf, Simulator(SimConfig(robot="ant")).mjcf]
+state = np.asarray(sim.last.state)
+planning = OracleModel(sim.mjcf)
+stop = time.monotonic() + float(sys.argv[1])
+
+def build() -> None:  # what mpc_node's executor thread does on every robot_description
+    index = 0
+    while time.monotonic() < stop:
+        OracleModel(texts[index % 2]).close()
+        index += 1
+
+def plan() -> None:  # unstable rollouts: MuJoCo warns from the rollout pool's threads
+    rng = np.random.default_rng(0)
+    while time.monotonic() < stop:
+        start = state + rng.normal(0.0, 1.0, state.shape) * rng.choice([1.0, 1e2, 1e4, 1e5])
+        planning.returns(start, rng.uniform(-1.0, 1.0, (16, 3, 6)))
+
+threads = [threading.Thread(target=build), threading.Thread(target=plan)]
+for thread in threads:
+    thread.start()
+for thread in threads:
+    thread.join()
+planning.close()
+print("survived")
+"""
+
+
+def test_compiling_worlds_while_unstable_rollouts_warn_does_not_abort(tmp_path) -> None:  # noqa: ANN001
+    """Regression: the MuJoCo warning handler was swapped around every compile; a rollout thread that warned
+    meanwhile aborted the process ("libc++abi: terminating"). That happened within 40 s in 3 of 3 runs of
+    this script before the fix (the oracle's controller died so in the fuzz test about 1 run in 10)."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "stress.py"
+    script.write_text(_STRESS)
+    done = subprocess.run(
+        [sys.executable, str(script), "20"], cwd=tmp_path, capture_output=True, text=True, timeout=180
+    )
+    assert done.returncode == 0 and "survived" in done.stdout, (done.returncode, done.stderr[-2000:])
+    assert "more like it" in done.stderr  # the warning flood came through the filter, throttled
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()  # and not through MuJoCo's default handler
+
+
+def test_the_warning_filter_stays_installed_and_throttles_repeats(capsys) -> None:  # noqa: ANN001
+    import mujoco
+
+    from gn_robot import physics
+
+    physics.load_model(Simulator(SimConfig()).mjcf)
+    handler = mujoco.get_mju_user_warning()
+    assert handler is not None
+    physics.load_model(Simulator(SimConfig(robot="ant")).mjcf)
+    assert mujoco.get_mju_user_warning() is handler  # never swapped: rollout threads may be inside it
+    capsys.readouterr()
+    for dof in range(5):
+        physics.filtered_warning(f"Nan, Inf or huge value in QACC at DOF {dof}. Time = 0.{dof}000.")
+    physics.filtered_warning("settotalmass is deprecated")
+    printed = capsys.readouterr().err.splitlines()
+    assert len([line for line in printed if "QACC" in line]) <= 1 and not any("settotalmass" in p for p in printed)

@@ -32,7 +32,7 @@ from gn_mpc.planners import Planner, make_planner, planner_config
 from gn_robot.layout import unpack_state
 from gn_robot.reward import TaskReward
 from gn_robot.robots import CONTROL_DT
-from gn_robot.topology import RobotTopology, actuation_from_mjcf, topology_from_mjcf
+from gn_robot.topology import RobotTopology, actuation_from_mjcf, robot_topology, topology_from_mjcf
 from gn_ros.messages import faults_from_msg, state_vector_from_msg
 from gn_ros.node_tools import (
     ACTION_QOS,
@@ -252,29 +252,33 @@ class MPCNode(Node):
             return
         state = state_vector_from_msg(msg)
         action_dim = len(msg.joint_names)
-        with self.lock:
+        with self.lock:  # one consistent view: a new robot_description may arrive while this state is planned
             learned, version, oracle, topology = self.learned_model, self.weights_version, self.oracle, self.topology
+            low = self.action_low if self.action_low is not None else -np.ones(action_dim)
+            high = self.action_high if self.action_high is not None else np.ones(action_dim)
+            fault_time, control_dt = self.fault_time, self.control_dt
+        if topology is None:  # no robot_description yet: the state must still be of a known robot's graph
+            try:
+                topology = robot_topology(msg.robot)
+            except ValueError:
+                raise ValueError(f"the state is of no known robot ({msg.robot[:40]!r})") from None
         if not np.all(np.isfinite(state)):
             raise ValueError("the state has NaN or infinite values; not answered")
         if np.max(np.abs(state), initial=0.0) > MAX_STATE_MAGNITUDE:
             raise ValueError(
                 f"the state has values beyond {MAX_STATE_MAGNITUDE:g} (no state of the robot); not answered"
             )
-        if topology is not None and (state.size != topology.state_dim or action_dim != topology.action_dim):
+        if state.size != topology.state_dim or action_dim != topology.action_dim:
             raise ValueError(
                 f"the state has {state.size} values and {action_dim} joints; the simulated {topology.robot} has "
                 f"{topology.state_dim} and {topology.action_dim}; not answered"
             )
-        if topology is not None and (
+        if (
             msg.robot != topology.robot
             or tuple(msg.body_names) != topology.body_names
             or tuple(msg.joint_names) != topology.joint_names
         ):
             raise ValueError(f"the state is not of the simulated {topology.robot} graph (robot {msg.robot[:40]!r})")
-        with self.lock:
-            low = self.action_low if self.action_low is not None else -np.ones(action_dim)
-            high = self.action_high if self.action_high is not None else np.ones(action_dim)
-            fault_time, control_dt = self.fault_time, self.control_dt
         if (
             self.planner is None
             or self.planner_bounds is None

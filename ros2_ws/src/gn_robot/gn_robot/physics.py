@@ -9,7 +9,11 @@ external wrenches. The simulator owns one instance (the simulated world); the or
 
 from __future__ import annotations
 
+import math
+import re
 import sys
+import threading
+import time
 from collections.abc import Mapping, Sequence
 
 import mujoco
@@ -31,26 +35,58 @@ _DEFAULT_RGBA = (0.5, 0.5, 0.5, 1.0)
 """MuJoCo's default geom colour: a geom that keeps it shows its material's colour instead."""
 
 
+WARNING_PERIOD_S = 5.0
+"""A MuJoCo warning of one kind (its text with the numbers left out) is printed at most once per period; the
+repeats are counted in the next one printed. Unstable rollouts raise thousands per second."""
+
+_install_lock = threading.Lock()
+_repeats_lock = threading.Lock()
+_last_printed: dict[str, tuple[float, int]] = {}  # kind -> (monotonic time printed, repeats since)
+_NUMBER = re.compile(r"[-+]?\d+(\.\d*)?([eE][-+]?\d+)?")
+
+
+def install_warning_filter() -> None:
+    """Route MuJoCo's warnings through :func:`filtered_warning`, once, for the rest of the process.
+
+    The handler is never swapped back and forth: MuJoCo calls it from the threads of ``mujoco.rollout`` too, and
+    replacing a Python handler while one of them is in it aborts the process ("libc++abi: terminating"; the
+    oracle's controller did, compiling a new world on one thread while planning on another). A handler that
+    someone else installed is left in place.
+    """
+    with _install_lock:
+        if mujoco.get_mju_user_warning() is None:
+            mujoco.set_mju_user_warning(filtered_warning)
+
+
 def load_model(xml: str) -> mujoco.MjModel:
     """Compile MJCF text. Raises ValueError with MuJoCo's message on bad XML.
 
-    MuJoCo 4 deprecates ``settotalmass``, which Gymnasium's half_cheetah.xml uses; that one
-    warning is silenced (it would also write MUJOCO_LOG.TXT into the working directory).
+    MuJoCo 4 deprecates ``settotalmass``, which Gymnasium's half_cheetah.xml uses; that one warning is silenced
+    (MuJoCo's own handler would also write MUJOCO_LOG.TXT into the working directory): see
+    :func:`install_warning_filter`.
     """
-    previous = mujoco.get_mju_user_warning()
-    mujoco.set_mju_user_warning(filtered_warning)
+    install_warning_filter()
     try:
         return mujoco.MjModel.from_xml_string(xml)
     except Exception as error:  # mujoco raises ValueError/Exception types that vary by version
         raise ValueError(f"cannot compile MJCF: {error}") from error
-    finally:
-        mujoco.set_mju_user_warning(previous)
 
 
 def filtered_warning(message: str) -> None:
-    """MuJoCo warning handler that drops the known ``settotalmass`` deprecation."""
-    if "settotalmass" not in message:
-        print(f"MuJoCo warning: {message}", file=sys.stderr)
+    """MuJoCo warning handler: drops the known ``settotalmass`` deprecation, prints the others to stderr, each
+    kind at most once per :data:`WARNING_PERIOD_S` (thread-safe: rollout threads call it)."""
+    if "settotalmass" in message:
+        return
+    kind = _NUMBER.sub("#", message)
+    now = time.monotonic()
+    with _repeats_lock:
+        printed_at, repeats = _last_printed.get(kind, (-math.inf, 0))
+        if now - printed_at < WARNING_PERIOD_S:
+            _last_printed[kind] = (printed_at, repeats + 1)
+            return
+        _last_printed[kind] = (now, 0)
+    since = f" ({repeats} more like it in the last {now - printed_at:.0f} s)" if repeats else ""
+    print(f"MuJoCo warning: {message}{since}", file=sys.stderr)
 
 
 class Physics:

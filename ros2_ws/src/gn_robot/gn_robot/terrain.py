@@ -18,7 +18,7 @@ import mujoco
 import numpy as np
 
 from gn_robot.faults import TERRAINS
-from gn_robot.physics import filtered_warning, load_model
+from gn_robot.physics import install_warning_filter, load_model
 
 GRAVITY = 9.81
 
@@ -106,11 +106,8 @@ def block_dampings(model: mujoco.MjModel) -> np.ndarray:
 
 @contextmanager
 def _quiet_mujoco() -> Iterator[None]:
-    previous = mujoco.get_mju_user_warning()
-    mujoco.set_mju_user_warning(filtered_warning)
-    try:
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message=".*settotalmass.*")
-            yield
-    finally:
-        mujoco.set_mju_user_warning(previous)
+    """MjSpec's own ``settotalmass`` deprecation (a Python warning) silenced; MuJoCo's through the filter."""
+    install_warning_filter()
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*settotalmass.*")
+        yield

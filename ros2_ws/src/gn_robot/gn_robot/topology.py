@@ -13,6 +13,7 @@ parent (direction -1).
 
 from __future__ import annotations
 
+import functools
 import math
 import xml.etree.ElementTree as ElementTree
 from dataclasses import dataclass
@@ -247,8 +248,10 @@ def actuation_from_mjcf(xml: str) -> Actuation:
     return Actuation(tuple(lows), tuple(highs), timestep * robot_spec(topology.robot).frame_skip)
 
 
+@functools.cache
 def robot_topology(robot: str) -> RobotTopology:
-    """The graph of ``robot`` on flat ground (Gymnasium's unmodified asset)."""
+    """The graph of ``robot`` on flat ground (Gymnasium's unmodified asset); ValueError for an unknown robot.
+    Cached: a topology is immutable, and controllers check every state against it."""
     from gn_robot.robots import base_mjcf
 
     return topology_from_mjcf(base_mjcf(robot))
