@@ -327,6 +327,25 @@ def test_scaling_and_settings() -> None:
         ("learning_curve", {"bounds": {"methods": ["perfect"]}}, r"bounds.methods\[0\] must be one of oracle, random"),
         ("learning_curve", {"bounds": {"methods": ["oracle", "oracle"]}}, "lists a method twice"),
         ("zero_shot", {"bounds": {"methods": ["random"], "steps": 50}}, "no bound episode would complete"),
+        (
+            "fine_tuning",
+            {
+                "tasks": ["live_crippled_half_cheetah"],
+                "adapt": {"steps": 4000, "train_every": 1000},
+                "bounds": {"methods": ["oracle"]},
+            },
+            r"fault at step 2000 comes at or after the bound runs' length \(bounds.steps 0\) \(100\).*"
+            r"--set bounds.steps=4000",
+        ),
+        (
+            "zero_shot",
+            {
+                "tasks": ["live_crippled_half_cheetah"],
+                "evaluate": {"steps": 3000},
+                "bounds": {"methods": ["random"], "steps": 1000},
+            },
+            r"comes at or after bounds.steps \(1000\).*--set bounds.steps=3000",
+        ),
         ("zero_shot", {"bounds": {"method": ["random"]}}, "unknown key method in bounds; valid keys: methods, steps"),
     ],
 )

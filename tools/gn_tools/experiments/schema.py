@@ -388,11 +388,22 @@ class ExperimentFile:
         return self
 
 
-def late_fault_problems(tasks: tuple[Task, ...], key: str, steps: int) -> list[str]:
+def bound_fault_problems(experiment: ZeroShotFile | FineTuningFile, default_steps: int, model_steps: int) -> list[str]:
+    """A task's fault that its bound runs would never reach: they run ``bounds.steps``, or ``default_steps`` when
+    it is 0; ``model_steps`` (the model runs' length) is the suggested value."""
+    if not experiment.bounds.methods:
+        return []
+    steps = experiment.bounds.steps or default_steps
+    key = "bounds.steps" if experiment.bounds.steps else "the bound runs' length (bounds.steps 0)"
+    remedy = f"set bounds.steps, e.g. --set bounds.steps={max(model_steps, steps + 1)}"
+    return late_fault_problems(experiment.tasks, key, steps, remedy)
+
+
+def late_fault_problems(tasks: tuple[Task, ...], key: str, steps: int, remedy: str | None = None) -> list[str]:
     """Faults that a task's run of ``steps`` control steps would never reach."""
     return [
         f"task {task.name}: its fault at step {fault['at_step']} comes at or after {key} ({steps}): it would never "
-        f"act (raise {key})"
+        f"act ({remedy or f'raise {key}'})"
         for task in tasks
         for fault in task.faults
         if int(fault.get("at_step", 0)) >= steps
@@ -433,7 +444,8 @@ class ZeroShotFile(ExperimentFile):
                 f"evaluate.steps ({self.evaluate.steps}) must be >= episode_steps ({self.episode_steps}): "
                 "no evaluation episode would complete"
             )
-        return problems + late_fault_problems(self.tasks, "evaluate.steps", self.evaluate.steps)
+        problems += late_fault_problems(self.tasks, "evaluate.steps", self.evaluate.steps)
+        return problems + bound_fault_problems(self, self.evaluate.steps, self.evaluate.steps)
 
 
 @schema_dataclass(frozen=True, config=STRICT_KEYS, kw_only=True)
@@ -453,6 +465,7 @@ class FineTuningFile(ExperimentFile):
     def problems(self) -> list[str]:
         problems = [*super().problems(), *budget_problems("adapt", self.adapt, self.episode_steps)]
         problems += late_fault_problems(self.tasks, "adapt.steps", self.adapt.steps)
+        problems += bound_fault_problems(self, self.episode_steps, self.adapt.steps)
         return problems + checkpoint_problems(self.checkpoints, self.curve_steps)
 
 
