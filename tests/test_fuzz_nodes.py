@@ -25,6 +25,7 @@ import array
 import copy
 import dataclasses
 import io
+import itertools
 import math
 import re
 import shutil
@@ -964,13 +965,16 @@ def test_mpc_node_without_a_world_answers_only_states_of_a_known_robot(tmp_path,
     extra_joint.joint_velocities = [*extra_joint.joint_velocities, 0.0]
     try:
         pending = {(s.episode, s.step): s for s in (valid[3], ant)}
+        # One state per spin: the node plans only the newest state it holds, so a burst would let the valid
+        # states overwrite the bad ones before they are ever checked (seen in CI).
+        rounds = itertools.cycle((unknown, extra_joint, *pending.values()))
 
-        def answered_all() -> bool:
-            for state in (unknown, extra_joint, *pending.values()):
-                states_pub.publish(state)
-            return all(any((a.episode, a.step) == key for a in actions) for key in pending)
+        def answered_and_refused() -> bool:
+            states_pub.publish(next(rounds))
+            answered = all(any((a.episode, a.step) == key for a in actions) for key in pending)
+            return answered and "refused state 900" in log_path.read_text()
 
-        assert spin_until(node, answered_all, 60.0), log_path.read_text()[-3000:]
+        assert spin_until(node, answered_and_refused, 60.0), log_path.read_text()[-3000:]
         spin_until(node, lambda: False, 1.0)  # take what is still in flight
     finally:
         node.destroy_node()
