@@ -33,6 +33,7 @@ from gn_tools.experiments.schema import (
     Task,
     TrainBudget,
     ZeroShotFile,
+    bound_run_steps,
     validate_experiment,
     validate_task,
 )
@@ -123,9 +124,7 @@ class ExperimentConfig:
     @property
     def bound_steps(self) -> int:
         """Control steps of each bound run: ``bounds.steps``, else ``evaluate_steps`` (zero_shot) or one episode."""
-        if self.bounds.steps:
-            return self.bounds.steps
-        return self.evaluate_steps if self.kind == "zero_shot" else self.episode_steps
+        return bound_run_steps(self.kind, self.bounds.steps, self.evaluate_steps, self.episode_steps)
 
     def bound_cells(self) -> tuple[tuple[str, str, str | None], ...]:
         """(cell, robot, task) the bounds run in: the robot (learning_curve) or every task."""

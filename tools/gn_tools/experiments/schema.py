@@ -388,12 +388,20 @@ class ExperimentFile:
         return self
 
 
-def bound_fault_problems(experiment: ZeroShotFile | FineTuningFile, default_steps: int, model_steps: int) -> list[str]:
-    """A task's fault that its bound runs would never reach: they run ``bounds.steps``, or ``default_steps`` when
-    it is 0; ``model_steps`` (the model runs' length) is the suggested value."""
+def bound_run_steps(kind: str, bounds_steps: int, evaluate_steps: int, episode_steps: int) -> int:
+    """Control steps of each bound run (the one rule, for the schema and the config): ``bounds.steps``, else
+    ``evaluate.steps`` (zero_shot) or one episode."""
+    if bounds_steps:
+        return bounds_steps
+    return evaluate_steps if kind == "zero_shot" else episode_steps
+
+
+def bound_fault_problems(experiment: ZeroShotFile | FineTuningFile, evaluate_steps: int, model_steps: int) -> list[str]:
+    """A task's fault that its bound runs (:func:`bound_run_steps`) would never reach; ``model_steps`` (the model
+    runs' length) is the suggested value."""
     if not experiment.bounds.methods:
         return []
-    steps = experiment.bounds.steps or default_steps
+    steps = bound_run_steps(experiment.experiment, experiment.bounds.steps, evaluate_steps, experiment.episode_steps)
     key = "bounds.steps" if experiment.bounds.steps else "the bound runs' length (bounds.steps 0)"
     remedy = f"set bounds.steps, e.g. --set bounds.steps={max(model_steps, steps + 1)}"
     return late_fault_problems(experiment.tasks, key, steps, remedy)
@@ -465,7 +473,7 @@ class FineTuningFile(ExperimentFile):
     def problems(self) -> list[str]:
         problems = [*super().problems(), *budget_problems("adapt", self.adapt, self.episode_steps)]
         problems += late_fault_problems(self.tasks, "adapt.steps", self.adapt.steps)
-        problems += bound_fault_problems(self, self.episode_steps, self.adapt.steps)
+        problems += bound_fault_problems(self, 0, self.adapt.steps)
         return problems + checkpoint_problems(self.checkpoints, self.curve_steps)
 
 
