@@ -109,6 +109,9 @@ def test_shipped_definitions_plan_the_papers_runs() -> None:
     scratch = next(r for r in runs if r.role == "scratch" and r.model.label == "mlp-mlp_paper")
     assert tuned.params["gn_model"]["train_every"] == scratch.params["gn_model"]["train_every"] == 20000
     assert tuned.init_from_robot == "half_cheetah" and scratch.init_from_robot is None
+    # from scratch: random until the first retraining, which the simulator waits for (not a race with training)
+    assert tuned.params["gn_mpc"]["random_steps"] == 0
+    assert (scratch.params["gn_mpc"]["random_steps"], scratch.params["gn_mpc"]["wait_for_weights"]) == (20000, True)
     # fine-tuning uses the preset's finetune values, from scratch its training values
     assert (tuned.params["gn_model"]["epochs_per_update"], tuned.params["gn_model"]["learning_rate"]) == (3, 5e-4)
     assert scratch.params["gn_model"]["epochs_per_update"] == 5

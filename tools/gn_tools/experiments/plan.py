@@ -335,9 +335,12 @@ def plan_runs(
                         "train_every": adapt.train_every,
                         **training_params(adapt, presets[model.label], finetune),
                     }
-                    run_params = params(
-                        model, task.robot, task.sim_params, gn_model=training, gn_mpc={"random_steps": 0}
-                    )
+                    # From scratch: the paper's first iteration (random actions until the first retraining),
+                    # then the MPC on the fitted model; the lockstep simulator waits for those weights, so the
+                    # number of random steps does not depend on how long the training took.
+                    first = {"random_steps": adapt.train_every, "wait_for_weights": True}
+                    mpc = {"random_steps": 0} if finetune else first
+                    run_params = params(model, task.robot, task.sim_params, gn_model=training, gn_mpc=mpc)
                 runs.append(
                     PlannedRun(
                         f"{role}_{task.name}_{model.label}",
