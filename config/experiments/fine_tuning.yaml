@@ -24,7 +24,7 @@ adapt:
   batch_size: 0
   gradient_steps_per_update: 0     # > 0: every fine-tuning is this many batches from the current weights
   recent_fraction: 0.0             # with it: share of each batch from the data since the last fine-tuning
-scratch: true                      # also train each model from scratch on the task (same train_every)
+scratch: true                      # also train each model from scratch on the task (same train_every; random actions until its first retraining)
 checkpoints: 5                     # table rows: every 20k samples
 policy:                            # the model-free policies among models (trpo, nervenet): the healthy training
   samples: 100000                  # (then adapt.steps on each task, evaluated at every checkpoint)
