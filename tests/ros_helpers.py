@@ -48,12 +48,19 @@ def start_node(
         command += ["-p", f"{key}:={value}"]
     env = dict(os.environ)
     env["PYTHONUNBUFFERED"] = "1"
+    # A crash, or the SIGABRT that stop_node sends a node that will not stop, prints every thread's
+    # Python stack into the log: a rare failure in CI then says where the node was.
+    env["PYTHONFAULTHANDLER"] = "1"
     output = open(log_path, "w") if log_path else subprocess.DEVNULL  # noqa: SIM115 (closed by the OS at exit)
     return subprocess.Popen(command, env=env, stdout=output, stderr=subprocess.STDOUT, start_new_session=True)
 
 
 def stop_node(process: subprocess.Popen, timeout: float = 10.0, sig: int = signal.SIGTERM) -> int:
-    """Signal the process group and wait; SIGKILL after ``timeout``. Returns the exit code."""
+    """Signal the process group and wait. Returns the exit code.
+
+    A node still running after ``timeout`` gets SIGABRT (its fault handler prints every thread's stack
+    to its log, see :func:`start_node`), then SIGKILL; it then exits with ``-SIGABRT`` or ``-SIGKILL``.
+    """
     if process.poll() is None:
         try:
             os.killpg(process.pid, sig)
@@ -62,9 +69,29 @@ def stop_node(process: subprocess.Popen, timeout: float = 10.0, sig: int = signa
         try:
             process.wait(timeout)
         except subprocess.TimeoutExpired:
-            os.killpg(process.pid, signal.SIGKILL)
-            process.wait(5)
+            for escalation, grace in ((signal.SIGABRT, 5.0), (signal.SIGKILL, 5.0)):
+                try:
+                    os.killpg(process.pid, escalation)
+                    process.wait(grace)
+                    break
+                except ProcessLookupError:
+                    break
+                except subprocess.TimeoutExpired:
+                    continue
     return process.returncode
+
+
+def exit_report(name: str, code: int | None, log: str, tail: int = 3000) -> str:
+    """An assertion message for a node that did not exit cleanly: how it ended, then its log's tail."""
+    if code is None:
+        how = "did not exit"
+    elif code < 0:
+        how = f"was ended by {signal.Signals(-code).name}"
+        if -code in (signal.SIGABRT, signal.SIGKILL):
+            how += " (it had not stopped within the timeout of stop_node, or it aborted)"
+    else:
+        how = f"exited with status {code}"
+    return f"{name} {how}; the last {tail} characters of its log:\n{log[-tail:]}"
 
 
 def bag_messages(bag: Path) -> dict[str, list]:

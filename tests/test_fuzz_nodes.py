@@ -36,7 +36,7 @@ import numpy as np
 import pytest
 from gn_interfaces.msg import Action, FaultStatus, ModelWeights, RobotState
 from gn_interfaces.srv import ApplyPerturbation, ClearFaults, CrippleJoint, SetTerrain
-from ros_helpers import Probe, spin_until, start_node, stop_node
+from ros_helpers import Probe, exit_report, spin_until, start_node, stop_node
 from std_srvs.srv import Trigger
 
 from gn_model.buffer import TransitionBuffer
@@ -349,7 +349,7 @@ def test_fuzz_sim_node(tmp_path, ros_context, monkeypatch) -> None:  # noqa: ANN
         + f"); actions {actions['garbage']} dropped or ignored, {actions['valid']} stepped; "
         f"{len(expected)} states identical to the reference run; {elapsed:.1f} s"
     )
-    assert code == 0, log.read_text()[-3000:]
+    assert code == 0, exit_report("sim_node", code, log.read_text())
     assert all(refused[kind] > 0 for kind in sent if kind != "reset") and all(a > 0 for a in accepted.values())
     assert total >= 2500 and actions["garbage"] >= 1500
     assert {m.terrain for m in probe.faults} == {"flat", "blocks"}  # both terrains were built on the way
@@ -648,7 +648,7 @@ def test_fuzz_model_node(tmp_path, ros_context, monkeypatch) -> None:  # noqa: A
         elapsed = time.monotonic() - started
         node.destroy_node()
         code = stop_node(process)
-    assert code == 0, log.read()[-3000:]
+    assert code == 0, exit_report("model_node", code, log.read())
     with TransitionBuffer(data_dir) as on_disk:
         assert len(on_disk) == len(stored)
     sent = sum(counts.values())
@@ -921,7 +921,7 @@ def test_fuzz_mpc_node(tmp_path, ros_context, monkeypatch, model: str) -> None: 
         f"\nmpc_node fuzz ({model}): {sum(counts.values())} messages sent ({counts}); refused {refused}; "
         f"{len(actions)} actions sent, {report.get('states_answered')} states answered; {elapsed:.1f} s"
     )
-    assert code == 0, text[-3000:]
+    assert code == 0, exit_report("mpc_node", code, text)
     assert all(len(a.action) in (len(joints), 8) for a in actions), "an action of the wrong size"
     answered_malformed = [a for a in actions if a.episode >= MALFORMED_EPISODES[0]]
     assert not answered_malformed, f"{len(answered_malformed)} malformed states were answered"
@@ -979,7 +979,7 @@ def test_mpc_node_without_a_world_answers_only_states_of_a_known_robot(tmp_path,
     finally:
         node.destroy_node()
         code = stop_node(process)
-    assert code == 0, log_path.read_text()[-3000:]
+    assert code == 0, exit_report("mpc_node", code, log_path.read_text())
     sizes = {(a.episode, a.step): len(a.action) for a in actions}
     assert sizes[(valid[3].episode, valid[3].step)] == 6 and sizes[(ant.episode, ant.step)] == 8
     assert not [a for a in actions if a.episode in (9001, 9002)], "a state of no known robot graph was answered"
