@@ -1,7 +1,9 @@
 """Helpers for tests that start the installed executables and talk to them over real DDS.
 
 Every test process picks its own ROS_DOMAIN_ID (discovery stays on loopback) so that parallel
-runs and the user's own nodes never see each other.
+runs and the user's own nodes never see each other; each test module then gets a domain of its own
+(``tests/conftest.py``), so that what one module's SIGKILLed nodes leave behind in DDS (their shared
+memory ports, their discovery entries until the lease runs out) is never on the next module's domain.
 """
 
 from __future__ import annotations
@@ -17,14 +19,14 @@ REPO = Path(__file__).resolve().parents[1]
 INSTALL = REPO / "ros2_ws" / "install"
 
 
-def isolated_domain_id() -> int:
-    """A domain id of this test process (1..100 are used by env.sh; tests use 101..200)."""
-    return 101 + os.getpid() % 100
+def isolated_domain_id(module_index: int = 0) -> int:
+    """A domain id of this test process and module (1..100 are used by env.sh; tests use 101..200)."""
+    return 101 + (os.getpid() + 37 * module_index) % 100
 
 
-def configure_ros_environment() -> int:
-    """Set LOCALHOST discovery and this process's domain; call before ``rclpy.init``."""
-    domain = isolated_domain_id()
+def configure_ros_environment(module_index: int = 0) -> int:
+    """Set LOCALHOST discovery and this process's (and module's) domain; call before ``rclpy.init``."""
+    domain = isolated_domain_id(module_index)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     return domain

@@ -185,12 +185,14 @@ def test_sigkill_of_the_controller_and_the_simulator(tmp_path: Path, ros_context
         assert model.poll() is None and new_controller.poll() is None  # both outlive the simulator
         count = len(states.received)
         second_sim = start_node("gn_sim", "sim_node", {"seed": 7, "action_timeout": 0.2}, tmp_path / "sim2.log")
-        assert spin_until(probe, lambda: len(states.received) > count and states.global_step >= 60, 60.0)
+        # The probe and the model node both match the new simulator by discovery, late on a loaded machine,
+        # and miss what it published before: let it run until both hold far more of it than the check needs.
+        assert spin_until(probe, lambda: len(states.received) >= count + 100 and states.global_step >= 100, 60.0)
         second_run = [m for _, m in states.received[count:]]
         # the model node pairs the new simulator's states too (it may lag behind a fast lockstep run)
         sizes = DatasetSizes(probe)
         first_steps = first_run[-1].global_step
-        assert spin_until(probe, lambda: bool(sizes.reports) and sizes.reports[-1][1] >= first_steps + 30, 60.0)
+        assert spin_until(probe, lambda: bool(sizes.reports) and sizes.reports[-1][1] >= first_steps + 60, 60.0)
         # a new simulator counts afresh (the probe may match it late): 1000-step episodes from global step 0
         assert all(m.global_step == 1000 * m.episode + m.step for m in second_run)
         assert probe.call(Trigger, "gn_model/save", Trigger.Request()).success
