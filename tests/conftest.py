@@ -8,6 +8,7 @@ Fixture ``ros_context``: rclpy init/shutdown around one test.
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -25,8 +26,6 @@ _modules_started = 0
 @pytest.fixture(scope="module", autouse=True)
 def module_domain():  # noqa: ANN201
     """A ROS domain for this module's tests, its nodes and its module-scoped fixtures (set first)."""
-    import os
-
     global _modules_started
     previous = os.environ["ROS_DOMAIN_ID"]
     _modules_started += 1
