@@ -21,9 +21,18 @@ def _inputs(topology, batch: int, seed: int, dtype=torch.float32):
     return features, action
 
 
+@pytest.fixture(params=["fused", "torch"])
+def inference_path(request, monkeypatch) -> str:
+    """Both inference paths: the fused kernel where it applies (gn_model.fused), and the torch path."""
+    monkeypatch.setenv("GN_FUSED", "1" if request.param == "fused" else "0")
+    return request.param
+
+
 @pytest.mark.parametrize("robot", ["half_cheetah", "ant"])
 @pytest.mark.parametrize("preset_name", PRESETS)
-def test_float32_core_equals_reference_in_inference_and_with_grad(robot: str, preset_name: str) -> None:
+def test_float32_core_equals_reference_in_inference_and_with_grad(
+    robot: str, preset_name: str, inference_path: str
+) -> None:
     topology = topology_from_mjcf(base_mjcf(robot))
     model = build_model("gn", preset_name, topology, seed=5)
     features, action = _inputs(topology, 4, 1)
@@ -56,7 +65,7 @@ def test_gradients_equal_reference(preset_name: str) -> None:
 
 
 @pytest.mark.parametrize("preset_name", PRESETS)
-def test_predict_next_rollout_matches_reference_core(preset_name: str) -> None:
+def test_predict_next_rollout_matches_reference_core(preset_name: str, inference_path: str) -> None:
     """The whole planning step (features, normaliser, core, update) under inference_mode vs the reference core."""
     topology = topology_from_mjcf(base_mjcf("half_cheetah"))
     model = build_model("gn", preset_name, topology, seed=1)

@@ -144,7 +144,8 @@ def test_bfloat16_planning_copy_is_close_and_never_saved() -> None:
         fast = model.predict_delta(state, action)
     assert fast.dtype == torch.float32 and not torch.equal(fast, exact)
     assert (fast - exact).norm() < 0.05 * exact.norm()  # bfloat16 keeps ~3 significant digits
-    assert torch.equal(model.predict_delta(state, action), exact)  # with gradients: the float32 core
+    # with gradients: the float32 core (the torch path; `exact` came from the fused kernel: equal to 1e-5)
+    assert torch.allclose(model.predict_delta(state, action), exact, atol=1e-5, rtol=0)
     assert set(model.state_dict()) == set(model_from_bytes(data).state_dict())  # the copy is not saved
     model.set_planning_dtype(None)
     with torch.no_grad():

@@ -147,6 +147,16 @@ class ForwardModel(nn.Module):
         planning = None if dtype is None or dtype == torch.float32 else copy.deepcopy(self.core).to(dtype)
         object.__setattr__(self, "_planning_core", planning)  # not a submodule: not saved, not trained
 
+    def set_fused_inference(self, enabled: bool) -> None:
+        """Let the GN core run inference in the fused CPU kernel (:mod:`gn_model.fused`; the default) or
+        always on the torch path (``False``: for A/B timing; the numbers agree to 1e-5)."""
+        from gn_model import fused
+
+        if enabled:
+            fused.DISABLED.discard(self.core)
+        else:
+            fused.DISABLED.add(self.core)
+
     def _core_delta(self, features: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         normaliser = self.normaliser
         features, action = normaliser.normalise_features(features), normaliser.normalise_action(action)

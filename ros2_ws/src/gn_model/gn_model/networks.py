@@ -29,6 +29,7 @@ import torch
 from torch import nn
 from torch.nn import functional
 
+from gn_model import fused
 from gn_model.config import FeatureConfig, GNConfig, MLPConfig
 from gn_model.graph import EDGE_FEATURES, GraphIndex, Graphs, deltas_to_state_delta, split_state
 from gn_robot.layout import JOINT_FEATURES, NODE_FEATURES
@@ -494,7 +495,13 @@ class GraphNetwork(nn.Module):
         G) is never built: GNB2's first layers take GNB1's outputs and G's dynamic features as
         separate GEMMs; f_e's action / joint terms are computed once per joint (J rows, not E) and
         gathered with the sender and receiver terms by one GEMM with :attr:`gather_joint`.
+
+        Without gradient, on float32 CPU inputs, the batch goes to the fused kernel instead
+        (:mod:`gn_model.fused`) when it covers this network and could be built here.
         """
+        program = None if torch.is_grad_enabled() else self._fused_program(features, action)
+        if program is not None:
+            return program(features, action)
         num_nodes = self.structure.num_nodes
         nodes, joints = split_state(features, num_nodes)
         nodes = nodes.transpose(0, 1).contiguous()  # [N, B, 13]
@@ -524,6 +531,27 @@ class GraphNetwork(nn.Module):
         pairs = edges2.hidden[:num_joints] + edges2.hidden[num_joints:]
         joint_deltas = functional.linear(pairs, weight, bias).transpose(0, 1)  # [B, J, 2]
         return deltas_to_state_delta(node_deltas, joint_deltas)
+
+    def _fused_program(self, features: torch.Tensor, action: torch.Tensor) -> fused.FusedProgram | None:
+        """The fused kernel's program for the current weights (rebuilt when any parameter changed:
+        keyed on each parameter's storage and in-place version), or None where it does not apply."""
+        if (
+            features.dtype != torch.float32
+            or action.dtype != torch.float32
+            or features.device.type != "cpu"
+            or action.device.type != "cpu"
+            or not fused.enabled(self)
+        ):
+            return None
+        key = tuple((p.data_ptr(), p._version, p.dtype) for p in self.parameters())
+        cached = fused.PROGRAMS.get(self)
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        program = None
+        if fused.supported(self) is None and next(self.parameters()).dtype == torch.float32 and fused.library():
+            program = fused.build_program(self)
+        fused.PROGRAMS[self] = (key, program)
+        return program
 
     def heads(self, nodes: torch.Tensor, edges: torch.Tensor) -> torch.Tensor:
         """GNB2's ``nodes [N, B, Ln]``, ``edges [E, B, Le]`` (graph-major) -> delta ``[B, S]``."""

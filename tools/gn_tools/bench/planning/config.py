@@ -11,6 +11,9 @@ LEARNED_MODELS = ("gn", "gn_fast", "gn128", "mlp")
 MODELS = (*LEARNED_MODELS, "oracle")
 PRESET_PREFIX = "preset:"
 """``preset:NAME`` is also a learned model: gn_model's preset NAME (e.g. a candidate of issue 14)."""
+TORCH_SUFFIX = "@torch"
+"""A learned model's name + ``@torch``: the same model with the GN's fused CPU kernel off (gn_model.fused), for
+A/B timing in one run (``gn,gn@torch``)."""
 
 
 @dataclass(frozen=True)
@@ -22,7 +25,8 @@ class BenchConfig:
     planners: tuple[str, ...] = PLANNERS
     """Planners of the headline and the quality runs."""
     models: tuple[str, ...] = MODELS
-    """Models of the headline: ``gn`` (gn_best), ``gn_fast``, ``gn128`` (naive baseline), ``mlp``, ``oracle``."""
+    """Models of the headline: ``gn`` (gn_best), ``gn_fast``, ``gn128`` (naive baseline), ``mlp``, ``oracle``,
+    ``preset:NAME``; a learned one + ``@torch``: with the GN's fused kernel off."""
     candidates: int = 1000
     """K of the headline (per iteration for CEM and MPPI)."""
     horizon: int = 15

@@ -17,14 +17,19 @@ from gn_robot.reward import TaskReward
 from gn_robot.topology import RobotTopology
 from gn_sim.config import SimConfig
 from gn_sim.simulator import Simulator
-from gn_tools.bench.planning.config import LEARNED_MODELS, PRESET_PREFIX, BenchConfig
+from gn_tools.bench.planning.config import LEARNED_MODELS, PRESET_PREFIX, TORCH_SUFFIX, BenchConfig
 
 
 def learned_model(
     name: str, topology: RobotTopology, seed: int = 0, device: torch.device | str = "cpu"
 ) -> torch.nn.Module:
     """``gn`` (gn_model's best GN preset), ``gn_fast`` (its smaller planning preset), ``gn128`` (the naive baseline
-    GN), ``mlp`` or ``preset:NAME`` (any gn_model preset, e.g. a candidate), untrained, eval mode."""
+    GN), ``mlp`` or ``preset:NAME`` (any gn_model preset, e.g. a candidate), untrained, eval mode; any of them +
+    ``@torch``: the GN's fused kernel off."""
+    if name.endswith(TORCH_SUFFIX):
+        model = learned_model(name.removesuffix(TORCH_SUFFIX), topology, seed, device)
+        model.set_fused_inference(False)
+        return model
     from gn_model.config import GNConfig
     from gn_model.model import ForwardModel
     from gn_model.presets import build_model, resolve_preset
@@ -73,7 +78,8 @@ class PlanningBench:
         self.notes: list[str] = []
         try:
             wanted = {*config.models, *config.sweep_models, *(("gn",) if config.profile else ())}
-            for name in [*LEARNED_MODELS, *sorted(n for n in wanted if n.startswith(PRESET_PREFIX))]:
+            extra = sorted(n for n in wanted if n not in LEARNED_MODELS and n != "oracle")
+            for name in [*LEARNED_MODELS, *extra]:
                 if name in wanted:  # only what a section uses
                     self.models[name] = learned_model(name, self.sim.topology, seed=config.seed, device=self.device)
         except ImportError as error:  # gn_model not importable: learned models are skipped

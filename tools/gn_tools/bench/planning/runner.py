@@ -13,7 +13,7 @@ import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
-from gn_tools.bench.planning.config import MODELS, PRESET_PREFIX, BenchConfig
+from gn_tools.bench.planning.config import MODELS, PRESET_PREFIX, TORCH_SUFFIX, BenchConfig
 from gn_tools.bench.planning.report import format_report, plot_quality
 from gn_tools.cli import add_config_flags, config_from_flags
 from gn_tools.jsonio import write_json
@@ -103,12 +103,17 @@ def parse_args(argv: list[str] | None = None) -> BenchConfig:
             parser.error(f"unknown planner {name!r}; valid: {', '.join(PLANNERS)}")
     from gn_model.presets import PRESETS
 
-    for name in config.models + config.sweep_models:
+    for full_name in config.models + config.sweep_models:
+        name = full_name.removesuffix(TORCH_SUFFIX)
+        if name == "oracle" and full_name != name:
+            parser.error(f"{full_name!r}: {TORCH_SUFFIX} applies to learned models only")
         if name.startswith(PRESET_PREFIX):
             if name.removeprefix(PRESET_PREFIX) not in PRESETS:
                 parser.error(f"unknown preset in {name!r}; valid presets: {', '.join(PRESETS)}")
         elif name not in MODELS:
-            parser.error(f"unknown model {name!r}; valid: {', '.join(MODELS)} or {PRESET_PREFIX}PRESET")
+            parser.error(
+                f"unknown model {full_name!r}; valid: {', '.join(MODELS)} or {PRESET_PREFIX}PRESET (+ {TORCH_SUFFIX})"
+            )
     return config
 
 

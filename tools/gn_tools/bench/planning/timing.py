@@ -46,12 +46,23 @@ def calibration_ms() -> float:
 
 
 def model_gflop_per_plan(model: DynamicsModel, state: torch.Tensor, candidates: int, horizon: int) -> float:
-    """FLOPs (counted by torch's FlopCounterMode) of ``horizon`` model steps on ``candidates`` states, in GFLOP."""
+    """FLOPs (counted by torch's FlopCounterMode) of ``horizon`` model steps on ``candidates`` states, in GFLOP.
+
+    Counted on the torch path: the counter cannot see inside the GN's fused kernel (gn_model.fused), which does
+    the same products on zero-padded widths."""
     from torch.utils.flop_counter import FlopCounterMode
 
     action_dim = int(getattr(model, "action_dim", 0)) or 1
-    with FlopCounterMode(display=False) as counter, torch.inference_mode():
-        model.predict_next(state.expand(candidates, -1), torch.zeros(candidates, action_dim, device=state.device))
+    previous = os.environ.get("GN_FUSED")
+    os.environ["GN_FUSED"] = "0"
+    try:
+        with FlopCounterMode(display=False) as counter, torch.inference_mode():
+            model.predict_next(state.expand(candidates, -1), torch.zeros(candidates, action_dim, device=state.device))
+    finally:
+        if previous is None:
+            os.environ.pop("GN_FUSED")
+        else:
+            os.environ["GN_FUSED"] = previous
     return counter.get_total_flops() * horizon / 1e9
 
 

@@ -1,0 +1,301 @@
+// The two-block graph network of gn_model.networks.GraphNetwork, inference only, in one pass per
+// tile of graphs (see gn_model/fused.py for the weights this receives and what they mean).
+//
+// Why: at the planner's batch (1000 graphs per call) every per-edge activation of the torch path is
+// a few MB, so the GN is bound by memory traffic, not arithmetic (docs/notes/issue-10.md). Here a
+// tile of T graphs goes through the whole network with every intermediate in a per-thread scratch
+// buffer of a few hundred kB (L2-resident), by small register-blocked GEMMs written with GCC/Clang
+// vector extensions (portable: AVX2 / AVX-512 / NEON, whatever -march gives).
+//
+// Layout inside a tile: entity-major rows, row = entity * T + t (entity = node, edge or joint;
+// t = graph in the tile); every weight arrives transposed, [K, C] row-major, its widths padded
+// with zeros to a multiple of 8.
+
+#include <algorithm>
+#include <atomic>
+#include <cstdint>
+#include <cstring>
+#include <thread>
+#include <vector>
+
+namespace {
+
+typedef float v8 __attribute__((vector_size(32)));
+typedef float v8u __attribute__((vector_size(32), aligned(4), may_alias));
+
+inline v8 load8(const float* p) { return *reinterpret_cast<const v8u*>(p); }
+inline void store8(float* p, v8 v) { *reinterpret_cast<v8u*>(p) = v; }
+inline v8 relu8(v8 v) {
+  const v8 zero = {};
+  return v > zero ? v : zero;
+}
+
+// c[R, 8V] (+)= a[R, K] (row stride lda) @ w[K, 8V] (row stride ldw); accumulators in registers.
+template <int R, int V>
+inline void micro(const float* a, int64_t lda, int64_t depth, const float* w, int64_t ldw, float* c,
+                  int64_t ldc, bool accumulate) {
+  v8 acc[R][V];
+#pragma GCC unroll 8
+  for (int r = 0; r < R; ++r)
+#pragma GCC unroll 2
+    for (int v = 0; v < V; ++v) acc[r][v] = accumulate ? load8(c + r * ldc + 8 * v) : v8{};
+  for (int64_t k = 0; k < depth; ++k) {
+    v8 wk[V];
+#pragma GCC unroll 2
+    for (int v = 0; v < V; ++v) wk[v] = load8(w + k * ldw + 8 * v);
+#pragma GCC unroll 8
+    for (int r = 0; r < R; ++r) {
+      const float s = a[r * lda + k];
+#pragma GCC unroll 2
+      for (int v = 0; v < V; ++v) acc[r][v] += wk[v] * s;
+    }
+  }
+#pragma GCC unroll 8
+  for (int r = 0; r < R; ++r)
+#pragma GCC unroll 2
+    for (int v = 0; v < V; ++v) store8(c + r * ldc + 8 * v, acc[r][v]);
+}
+
+template <int V>
+inline void rows_block(int64_t rows, const float* a, int64_t lda, int64_t depth, const float* w, int64_t ldw,
+                       float* c, int64_t ldc, bool accumulate) {
+  int64_t r = 0;
+  for (; r + 6 <= rows; r += 6) micro<6, V>(a + r * lda, lda, depth, w, ldw, c + r * ldc, ldc, accumulate);
+  const float* ar = a + r * lda;
+  float* cr = c + r * ldc;
+  switch (rows - r) {
+    case 5: micro<5, V>(ar, lda, depth, w, ldw, cr, ldc, accumulate); break;
+    case 4: micro<4, V>(ar, lda, depth, w, ldw, cr, ldc, accumulate); break;
+    case 3: micro<3, V>(ar, lda, depth, w, ldw, cr, ldc, accumulate); break;
+    case 2: micro<2, V>(ar, lda, depth, w, ldw, cr, ldc, accumulate); break;
+    case 1: micro<1, V>(ar, lda, depth, w, ldw, cr, ldc, accumulate); break;
+    default: break;
+  }
+}
+
+// c[M, C] (+)= a[M, K] @ w[K, C]; C a multiple of 8, w row stride C, c row stride ldc.
+void gemm(int64_t rows, int64_t depth, int64_t cols, const float* a, int64_t lda, const float* w, float* c,
+          int64_t ldc, bool accumulate) {
+  int64_t col = 0;
+  for (; col + 16 <= cols; col += 16) rows_block<2>(rows, a, lda, depth, w + col, cols, c + col, ldc, accumulate);
+  if (col < cols) rows_block<1>(rows, a, lda, depth, w + col, cols, c + col, ldc, accumulate);
+}
+
+// Indices into the dims array (must match gn_model/fused.py).
+enum Dim {
+  kNodes, kJoints, kEdges, kHidden, kGlobalHidden, kGlobalLatent, kPerNodeHead, kStateDim, kTile, kDimCount
+};
+// Indices into the weights array (must match gn_model/fused.py).
+enum Weight {
+  kX1, kQ1, kCe1, kA1, kCn1, kG1, kBg1, kG2, kBg2, kGG, kL2, kX2, kEl, kQ2, kCe2, kA2, kCn2,
+  kHead, kHeadBias, kJoint, kJointBias, kWeightCount
+};
+
+constexpr int64_t kNodeFeatures = 13;  // gn_robot.layout.NODE_FEATURES
+constexpr int64_t kJointFeatures = 2;  // gn_robot.layout.JOINT_FEATURES
+constexpr int64_t kNodeOut = 16;       // kNodeFeatures padded
+constexpr int64_t kJointOut = 8;       // kJointFeatures padded
+
+struct Program {
+  int64_t nodes, joints, edges, hidden, global_hidden, global_latent, per_node_head, state_dim, tile;
+  const int64_t* senders;
+  const int64_t* receivers;
+  const int64_t* edge_joints;
+  const float* const* w;
+};
+
+// relu(sum of the row pointers) into out, `width` floats (a multiple of 8).
+inline void add_relu_rows(float* out, const float* const* terms, int count, int64_t width) {
+  for (int64_t h = 0; h < width; h += 8) {
+    v8 sum = load8(terms[0] + h);
+    for (int k = 1; k < count; ++k) sum += load8(terms[k] + h);
+    store8(out + h, relu8(sum));
+  }
+}
+
+struct Scratch {
+  std::vector<float> buffer;
+  float *x, *p, *nt1, *q, *he1, *agg, *hn, *sums, *gpre, *g1, *gg, *nt2, *he2, *node_out, *joint_out;
+  explicit Scratch(const Program& pg) {
+    const int64_t n = pg.nodes, j = pg.joints, e = pg.edges, h = pg.hidden, t = pg.tile;
+    const int64_t sizes[] = {n * t * kNodeFeatures, j * t * 3, n * t * 3 * h, j * t * h, e * t * h, n * t * h,
+                             n * t * h, t * 2 * h, t * pg.global_hidden, t * pg.global_latent, t * 2 * h,
+                             n * t * 3 * h, e * t * h, n * t * kNodeOut, j * t * kJointOut};
+    int64_t total = 0;
+    for (int64_t s : sizes) total += (s + 15) / 16 * 16;
+    buffer.assign(total, 0.0f);
+    float* cursor = buffer.data();
+    float** slots[] = {&x, &p, &nt1, &q, &he1, &agg, &hn, &sums, &gpre, &g1, &gg, &nt2, &he2, &node_out, &joint_out};
+    for (int k = 0; k < 15; ++k) {
+      *slots[k] = cursor;
+      cursor += (sizes[k] + 15) / 16 * 16;
+    }
+  }
+};
+
+void run_tile(const Program& pg, Scratch& s, const float* features, const float* action, float* out, int64_t first,
+              int64_t t_count) {
+  const int64_t n = pg.nodes, jn = pg.joints, en = pg.edges, h = pg.hidden, t_len = t_count;
+  const int64_t sd = pg.state_dim, h3 = 3 * h, h2 = 2 * h;
+  const float* const* w = pg.w;
+
+  // Inputs: node features X [N, T, 13], per-joint (action, angle, velocity) P [J, T, 3].
+  for (int64_t i = 0; i < n; ++i)
+    for (int64_t t = 0; t < t_len; ++t)
+      std::memcpy(s.x + (i * t_len + t) * kNodeFeatures, features + (first + t) * sd + i * kNodeFeatures,
+                  kNodeFeatures * sizeof(float));
+  for (int64_t j = 0; j < jn; ++j)
+    for (int64_t t = 0; t < t_len; ++t) {
+      float* row = s.p + (j * t_len + t) * 3;
+      const float* state = features + (first + t) * sd + n * kNodeFeatures + j * kJointFeatures;
+      row[0] = action[(first + t) * jn + j];
+      row[1] = state[0];
+      row[2] = state[1];
+    }
+
+  // --- block 1 ---
+  gemm(n * t_len, kNodeFeatures, h3, s.x, kNodeFeatures, w[kX1], s.nt1, h3, false);  // [sender|receiver|node]
+  gemm(jn * t_len, 3, h, s.p, 3, w[kQ1], s.q, h, false);
+  for (int64_t e = 0; e < en; ++e) {
+    const int64_t snd = pg.senders[e], rcv = pg.receivers[e], jt = pg.edge_joints[e];
+    for (int64_t t = 0; t < t_len; ++t) {
+      const float* terms[] = {s.nt1 + (snd * t_len + t) * h3, s.nt1 + (rcv * t_len + t) * h3 + h,
+                              s.q + (jt * t_len + t) * h, w[kCe1] + e * h};
+      add_relu_rows(s.he1 + (e * t_len + t) * h, terms, 4, h);
+    }
+  }
+  std::fill(s.agg, s.agg + n * t_len * h, 0.0f);
+  for (int64_t e = 0; e < en; ++e) {
+    float* target = s.agg + pg.receivers[e] * t_len * h;
+    const float* source = s.he1 + e * t_len * h;
+    for (int64_t k = 0; k < t_len * h; k += 8) store8(target + k, load8(target + k) + load8(source + k));
+  }
+  for (int64_t i = 0; i < n; ++i)
+    for (int64_t t = 0; t < t_len; ++t) {
+      float* row = s.hn + (i * t_len + t) * h;
+      const float* node_term = s.nt1 + (i * t_len + t) * h3 + h2;
+      const float* constant = w[kCn1] + i * h;
+      for (int64_t k = 0; k < h; k += 8) store8(row + k, load8(node_term + k) + load8(constant + k));
+    }
+  gemm(n * t_len, h, h, s.agg, h, w[kA1], s.hn, h, true);
+  for (int64_t k = 0; k < n * t_len * h; k += 8) store8(s.hn + k, relu8(load8(s.hn + k)));
+
+  // f_g on (sum of node hiddens | sum of edge hiddens), one row per graph.
+  for (int64_t t = 0; t < t_len; ++t) {
+    float* row = s.sums + t * h2;
+    for (int64_t k = 0; k < h; k += 8) {
+      v8 nodes_sum = {}, edges_sum = {};
+      for (int64_t i = 0; i < n; ++i) nodes_sum += load8(s.hn + (i * t_len + t) * h + k);
+      for (int64_t e = 0; e < en; ++e) edges_sum += load8(s.he1 + (e * t_len + t) * h + k);
+      store8(row + k, nodes_sum);
+      store8(row + h + k, edges_sum);
+    }
+  }
+  const int64_t hg = pg.global_hidden, lg = pg.global_latent;
+  for (int64_t t = 0; t < t_len; ++t) std::memcpy(s.gpre + t * hg, w[kBg1], hg * sizeof(float));
+  gemm(t_len, h2, hg, s.sums, h2, w[kG1], s.gpre, hg, true);
+  for (int64_t k = 0; k < t_len * hg; k += 8) store8(s.gpre + k, relu8(load8(s.gpre + k)));
+  for (int64_t t = 0; t < t_len; ++t) std::memcpy(s.g1 + t * lg, w[kBg2], lg * sizeof(float));
+  gemm(t_len, hg, lg, s.gpre, hg, w[kG2], s.g1, lg, true);
+  gemm(t_len, lg, h2, s.g1, lg, w[kGG], s.gg, h2, false);  // block 2's global terms [f_e | f_n]
+
+  // --- block 2 on concat(block 1's output, G): the latent pieces through composed weights ---
+  gemm(n * t_len, h, h3, s.hn, h, w[kL2], s.nt2, h3, false);
+  gemm(n * t_len, kNodeFeatures, h3, s.x, kNodeFeatures, w[kX2], s.nt2, h3, true);
+  gemm(en * t_len, h, h, s.he1, h, w[kEl], s.he2, h, false);
+  gemm(jn * t_len, 3, h, s.p, 3, w[kQ2], s.q, h, false);
+  for (int64_t e = 0; e < en; ++e) {
+    const int64_t snd = pg.senders[e], rcv = pg.receivers[e], jt = pg.edge_joints[e];
+    for (int64_t t = 0; t < t_len; ++t) {
+      float* row = s.he2 + (e * t_len + t) * h;
+      const float* terms[] = {row, s.nt2 + (snd * t_len + t) * h3, s.nt2 + (rcv * t_len + t) * h3 + h,
+                              s.q + (jt * t_len + t) * h, s.gg + t * h2, w[kCe2] + e * h};
+      add_relu_rows(row, terms, 6, h);
+    }
+  }
+  std::fill(s.agg, s.agg + n * t_len * h, 0.0f);
+  for (int64_t e = 0; e < en; ++e) {
+    float* target = s.agg + pg.receivers[e] * t_len * h;
+    const float* source = s.he2 + e * t_len * h;
+    for (int64_t k = 0; k < t_len * h; k += 8) store8(target + k, load8(target + k) + load8(source + k));
+  }
+  for (int64_t i = 0; i < n; ++i)  // block 1's node hiddens are consumed: reuse the buffer
+    for (int64_t t = 0; t < t_len; ++t) {
+      float* row = s.hn + (i * t_len + t) * h;
+      const float* node_term = s.nt2 + (i * t_len + t) * h3 + h2;
+      const float* global_term = s.gg + t * h2 + h;
+      const float* constant = w[kCn2] + i * h;
+      for (int64_t k = 0; k < h; k += 8)
+        store8(row + k, load8(node_term + k) + load8(global_term + k) + load8(constant + k));
+    }
+  gemm(n * t_len, h, h, s.agg, h, w[kA2], s.hn, h, true);
+  for (int64_t k = 0; k < n * t_len * h; k += 8) store8(s.hn + k, relu8(load8(s.hn + k)));
+
+  // --- heads, written straight into the state-delta layout [node deltas (N x 13) | joint deltas] ---
+  if (pg.per_node_head)
+    for (int64_t i = 0; i < n; ++i)
+      gemm(t_len, h, kNodeOut, s.hn + i * t_len * h, h, w[kHead] + i * h * kNodeOut, s.node_out + i * t_len * kNodeOut,
+           kNodeOut, false);
+  else
+    gemm(n * t_len, h, kNodeOut, s.hn, h, w[kHead], s.node_out, kNodeOut, false);
+  for (int64_t i = 0; i < n; ++i)
+    for (int64_t t = 0; t < t_len; ++t) {
+      float* target = out + (first + t) * sd + i * kNodeFeatures;
+      const float* source = s.node_out + (i * t_len + t) * kNodeOut;
+      const float* bias = w[kHeadBias] + i * kNodeOut;
+      for (int64_t f = 0; f < kNodeFeatures; ++f) target[f] = source[f] + bias[f];
+    }
+  for (int64_t j = 0; j < jn; ++j)  // joint j = edges j and J + j (both directions)
+    for (int64_t k = 0; k < t_len * h; k += 8)
+      store8(s.q + j * t_len * h + k, load8(s.he2 + j * t_len * h + k) + load8(s.he2 + (jn + j) * t_len * h + k));
+  gemm(jn * t_len, h, kJointOut, s.q, h, w[kJoint], s.joint_out, kJointOut, false);
+  for (int64_t j = 0; j < jn; ++j)
+    for (int64_t t = 0; t < t_len; ++t) {
+      float* target = out + (first + t) * sd + n * kNodeFeatures + j * kJointFeatures;
+      const float* source = s.joint_out + (j * t_len + t) * kJointOut;
+      for (int64_t f = 0; f < kJointFeatures; ++f) target[f] = source[f] + w[kJointBias][f];
+    }
+}
+
+// Each worker takes the next untaken tile until none is left: when another process holds one of the cores,
+// the other worker does the remaining tiles instead of waiting for a fixed half.
+void run_tiles(const Program& pg, const float* features, const float* action, float* out, int64_t batch,
+               std::atomic<int64_t>* next_tile) {
+  Scratch scratch(pg);
+  const int64_t tiles = (batch + pg.tile - 1) / pg.tile;
+  for (int64_t tile = next_tile->fetch_add(1); tile < tiles; tile = next_tile->fetch_add(1)) {
+    const int64_t first = tile * pg.tile;
+    run_tile(pg, scratch, features, action, out, first, std::min(pg.tile, batch - first));
+  }
+}
+
+}  // namespace
+
+extern "C" {
+
+// Returns 0 on success, 1 on invalid dimensions. All arrays contiguous float32 / int64.
+// dims: see enum Dim; topology: senders[E], receivers[E], edge_joints[E];
+// features [batch, state_dim], action [batch, joints], out [batch, state_dim].
+int gn_fused_forward(const int64_t* dims, const int64_t* topology, const float* const* weights,
+                     const float* features, const float* action, float* out, int64_t batch, int64_t threads) {
+  Program pg{dims[kNodes], dims[kJoints], dims[kEdges], dims[kHidden], dims[kGlobalHidden], dims[kGlobalLatent],
+             dims[kPerNodeHead], dims[kStateDim], dims[kTile], topology, topology + dims[kEdges],
+             topology + 2 * dims[kEdges], weights};
+  if (pg.hidden % 8 || pg.global_hidden % 8 || pg.global_latent % 8 || pg.tile < 1 || pg.edges != 2 * pg.joints ||
+      pg.state_dim != pg.nodes * kNodeFeatures + pg.joints * kJointFeatures || batch < 0)
+    return 1;
+  if (batch == 0) return 0;
+  const int64_t tiles = (batch + pg.tile - 1) / pg.tile;
+  const int64_t workers = std::max<int64_t>(1, std::min(threads, tiles));
+  std::atomic<int64_t> next_tile{0};
+  std::vector<std::thread> pool;
+  pool.reserve(workers - 1);
+  for (int64_t k = 1; k < workers; ++k)
+    pool.emplace_back(run_tiles, std::cref(pg), features, action, out, batch, &next_tile);
+  run_tiles(pg, features, action, out, batch, &next_tile);
+  for (auto& thread : pool) thread.join();
+  return 0;
+}
+
+int gn_fused_abi_version() { return 1; }
+}
