@@ -3,7 +3,8 @@
 Core modules (no rclpy): :mod:`gn_model.config`, :mod:`gn_model.graph`, :mod:`gn_model.networks`,
 :mod:`gn_model.reference`, :mod:`gn_model.normaliser`, :mod:`gn_model.model`, :mod:`gn_model.ensemble`,
 :mod:`gn_model.presets`, :mod:`gn_model.training`, :mod:`gn_model.serialisation`,
-:mod:`gn_model.buffer`. The ROS node lives in :mod:`gn_model.node`.
+:mod:`gn_model.buffer`, :mod:`gn_model.fused` (the GN's fused CPU inference kernel). The ROS node lives in
+:mod:`gn_model.node`.
 
 Entry points: :func:`gn_model.presets.build_model`, :class:`gn_model.model.ForwardModel`
 (``predict_next``), :class:`gn_model.training.Trainer` / :class:`gn_model.training.BackgroundTraining`,
@@ -23,4 +24,5 @@ CORE_MODULES = (
     "gn_model.training",
     "gn_model.serialisation",
     "gn_model.buffer",
+    "gn_model.fused",
 )

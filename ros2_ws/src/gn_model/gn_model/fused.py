@@ -53,7 +53,8 @@ LOG = logging.getLogger(__name__)
 SOURCE = Path(__file__).with_name("fused_kernel.cpp")
 ABI_VERSION = 1
 TILE = 16
-"""Graphs per tile: gn_best's scratch is then about 400 kB per thread (measured best of 8-64)."""
+"""Graphs per tile: gn_best's scratch is then about 400 kB per thread (tiles of 8, 16 and 32 measured within
+noise of each other at one thread, 8 slower at two)."""
 _NODE_OUT, _JOINT_OUT = 16, 8  # the kernel's padded head widths
 
 PROGRAMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
