@@ -78,3 +78,28 @@ def test_any_preset_can_be_timed_and_a_bad_one_is_refused(capsys: pytest.Capture
     with pytest.raises(SystemExit):
         parse_args(["--models", "preset:no_such_preset"])
     assert "no_such_preset" in capsys.readouterr().err
+
+
+def test_a_model_with_the_fused_kernel_off_is_timed_beside_itself(capsys: pytest.CaptureFixture[str]) -> None:
+    """``NAME@torch``: the same learned model on the torch path (A/B of gn_model.fused in one run)."""
+    from gn_model import fused
+    from gn_robot.robots import base_mjcf
+    from gn_robot.topology import topology_from_mjcf
+    from gn_tools.bench.planning import parse_args
+    from gn_tools.bench.planning.context import learned_model
+
+    config = BenchConfig(
+        planners=("random_shooting",), models=("gn_fast", "gn_fast@torch"), candidates=4, horizon=2, repeats=1,
+        sweep_candidates=(), sweep_horizons=(), profile=False, quality_steps=0, threads=1, output="",
+    )
+    report = format_report(run(config))
+    assert "gn_fast@torch" in report and "| gn_fast |" in report
+    model = learned_model("preset:gn_decoders@torch", topology_from_mjcf(base_mjcf("half_cheetah")))
+    assert model.core in fused.DISABLED
+    assert parse_args(["--models", "gn,gn@torch,preset:gn_link@torch"]).models == (
+        "gn", "gn@torch", "preset:gn_link@torch"
+    )
+    for bad in ("oracle@torch", "nothing@torch"):
+        with pytest.raises(SystemExit):
+            parse_args(["--models", bad])
+    assert "nothing@torch" in capsys.readouterr().err
