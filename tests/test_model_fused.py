@@ -177,6 +177,17 @@ def test_bad_shapes_and_dimensions_are_refused() -> None:
     assert program(features[:0], action[:0]).shape == (0, features.shape[1])
 
 
+def test_the_kernel_shares_torchs_openmp_runtime() -> None:
+    """With GNU OpenMP torch (the PyPI wheels) the kernel's threads are torch's own: one libgomp in the process,
+    so torch's idle workers, which spin after every op, are the ones that run the kernel's tiles."""
+    if "parallel backend: OpenMP" not in torch.__config__.parallel_info():
+        pytest.skip("torch is not built with OpenMP here")
+    assert fused.library() is not None
+    assert fused.uses_openmp()
+    maps = Path("/proc/self/maps").read_text().splitlines()
+    assert len({line.split()[-1] for line in maps if "libgomp" in line}) == 1
+
+
 def test_a_fresh_cache_compiles_the_kernel(tmp_path: Path) -> None:
     environment = {**os.environ, "GN_FUSED_CACHE": str(tmp_path / "cache")}
     code = "from gn_model import fused; import sys; sys.exit(0 if fused.library() else fused.unavailable_reason())"

@@ -90,13 +90,28 @@ def _cache_dir() -> Path:
     return Path(configured) if configured else Path.home() / ".cache" / "gn_adapt" / "fused"
 
 
+def _torch_uses_gnu_openmp() -> bool:
+    """True when torch's CPU threads are GNU OpenMP's (libgomp.so.1, as in the PyPI wheels): the kernel is then
+    built with -fopenmp and binds to that same runtime (one thread pool for torch and the kernel)."""
+    return "parallel backend: OpenMP" in torch.__config__.parallel_info() and _loaded("libgomp")
+
+
+def _loaded(name: str) -> bool:
+    try:
+        return name in Path("/proc/self/maps").read_text()
+    except OSError:
+        return False
+
+
 def _compile(compiler: str, target: Path) -> None:
     flags = ["-O3", "-std=c++17", "-shared", "-fPIC", "-pthread"]
+    threading_flags = [["-fopenmp"], []] if _torch_uses_gnu_openmp() else [[]]
     with tempfile.TemporaryDirectory(dir=target.parent) as work:
         built = Path(work) / target.name
         errors = []
-        for arch in (["-march=native"], []):  # some compilers / CPUs refuse -march=native
-            command = [compiler, *flags, *arch, str(SOURCE), "-o", str(built)]
+        # -march=native: some compilers / CPUs refuse it; -fopenmp: a compiler without OpenMP
+        for arch, threads in ((a, t) for t in threading_flags for a in (["-march=native"], [])):
+            command = [compiler, *flags, *arch, *threads, str(SOURCE), "-o", str(built)]
             result = subprocess.run(command, capture_output=True, text=True, timeout=300, check=False)
             if result.returncode == 0:
                 os.replace(built, target)  # atomic: a concurrent process sees the old name or the whole file
@@ -117,7 +132,10 @@ def library() -> ctypes.CDLL | None:
                 raise RuntimeError("no C++ compiler (set CXX or install g++)")
             version = subprocess.run([compiler, "--version"], capture_output=True, text=True, check=False).stdout
             key = hashlib.sha256(
-                b"\0".join(s.encode() for s in (SOURCE.read_text(), compiler, version, _cpu_signature()))
+                b"\0".join(
+                    s.encode()
+                    for s in (SOURCE.read_text(), compiler, version, _cpu_signature(), str(_torch_uses_gnu_openmp()))
+                )
             ).hexdigest()[:16]
             cache = _cache_dir()
             cache.mkdir(parents=True, exist_ok=True)
@@ -135,6 +153,12 @@ def library() -> ctypes.CDLL | None:
             _load_error = str(error)
             LOG.warning("fused GN kernel unavailable, using the torch path: %s", error)
         return _library
+
+
+def uses_openmp() -> bool:
+    """Whether the loaded kernel runs on OpenMP threads (torch's runtime) rather than its own std::threads."""
+    lib = library()
+    return bool(lib is not None and lib.gn_fused_uses_openmp())
 
 
 def unavailable_reason() -> str | None:

@@ -288,14 +288,31 @@ int gn_fused_forward(const int64_t* dims, const int64_t* topology, const float* 
   const int64_t tiles = (batch + pg.tile - 1) / pg.tile;
   const int64_t workers = std::max<int64_t>(1, std::min(threads, tiles));
   std::atomic<int64_t> next_tile{0};
+#ifdef _OPENMP
+  // Built with -fopenmp, this library binds to the OpenMP runtime torch already loaded (the same
+  // libgomp.so.1): the kernel runs on torch's own worker threads. With a second thread pool, torch's
+  // idle OpenMP workers, which spin for a while after every torch op, would hold the other core.
+#pragma omp parallel num_threads(static_cast<int>(workers))
+  run_tiles(pg, features, action, out, batch, &next_tile);
+#else
   std::vector<std::thread> pool;
   pool.reserve(workers - 1);
   for (int64_t k = 1; k < workers; ++k)
     pool.emplace_back(run_tiles, std::cref(pg), features, action, out, batch, &next_tile);
   run_tiles(pg, features, action, out, batch, &next_tile);
   for (auto& thread : pool) thread.join();
+#endif
   return 0;
 }
 
 int gn_fused_abi_version() { return 1; }
+
+// 1 when the threads are OpenMP's (torch's runtime), 0 for the std::thread fallback.
+int gn_fused_uses_openmp() {
+#ifdef _OPENMP
+  return 1;
+#else
+  return 0;
+#endif
+}
 }
