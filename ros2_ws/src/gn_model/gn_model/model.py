@@ -26,6 +26,7 @@ from typing import Any, NamedTuple
 import torch
 from torch import nn
 
+from gn_model import fused
 from gn_model.config import ModelConfig
 from gn_model.networks import GraphNetwork, MLPDynamics
 from gn_model.normaliser import Normaliser
@@ -150,8 +151,6 @@ class ForwardModel(nn.Module):
     def set_fused_inference(self, enabled: bool) -> None:
         """Let the GN core run inference in the fused CPU kernel (:mod:`gn_model.fused`; the default) or
         always on the torch path (``False``: for A/B timing; the numbers agree to 1e-5)."""
-        from gn_model import fused
-
         if enabled:
             fused.DISABLED.discard(self.core)
         else:
