@@ -145,10 +145,17 @@ def test_run_stack_end_to_end(tmp_path: Path) -> None:
     assert "bag closed" in (run_dir / "recorder.log").read_text()
 
 
-def test_a_second_stack_on_the_same_domain_is_refused(tmp_path: Path, ros_context) -> None:  # noqa: ANN001
+def test_a_second_stack_on_the_same_domain_is_refused(tmp_path: Path, ros_context, monkeypatch) -> None:  # noqa: ANN001
     """Another simulator already publishing gn_sim/state here (another run on this machine): the run starts
     no node, says why and how to avoid it, and leaves no process behind."""
     import threading
+
+    import gn_tools.stack
+
+    # The check returns as soon as the recorder has a state; its 3 s grace bounds only the case of no other
+    # simulator. On a machine busy with other runs, discovery took longer than 3 s (a CI run beside three
+    # experiments started its simulator): here, where the other simulator is certain, wait up to 60 s.
+    monkeypatch.setattr(gn_tools.stack, "OTHER_STACK_GRACE_S", 60.0)
 
     import rclpy
     from gn_interfaces.msg import RobotState
