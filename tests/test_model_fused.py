@@ -193,3 +193,131 @@ def test_a_fresh_cache_compiles_the_kernel(tmp_path: Path) -> None:
     code = "from gn_model import fused; import sys; sys.exit(0 if fused.library() else fused.unavailable_reason())"
     subprocess.run([sys.executable, "-c", code], env=environment, check=True, timeout=300)
     assert len(list((tmp_path / "cache").glob("gn_fused_*.so"))) == 1
+
+
+# --- the whole model step (ForwardModel.predict_next: features, normaliser, network, state update) ---
+
+
+def _fitted_model(robot: str, preset_name: str, seed: int = 5, **features_changes):
+    """A preset's model with perturbed weights and a normaliser fitted on data of very unequal scales."""
+    import dataclasses
+
+    from gn_model.model import ForwardModel
+
+    base = _model(robot, preset_name, seed)
+    config = base.config
+    if "renormalise_quaternions" in features_changes:
+        config = dataclasses.replace(config, renormalise_quaternions=features_changes.pop("renormalise_quaternions"))
+    config = dataclasses.replace(config, features=dataclasses.replace(config.features, **features_changes))
+    model = ForwardModel(config, base.structure)
+    model.core.load_state_dict(base.core.state_dict())
+    generator = torch.Generator().manual_seed(seed)
+    size, state_dim, action_dim = 400, model.structure.state_dim, model.structure.action_dim
+    scales = 10.0 ** torch.empty(state_dim).uniform_(-2, 1, generator=generator)
+    states = torch.randn(size, state_dim, generator=generator) * scales + torch.randn(state_dim, generator=generator)
+    actions = torch.rand(size, action_dim, generator=generator) * 2 - 1
+    deltas = torch.randn(size, state_dim, generator=generator) * scales * 0.1
+    deltas[:, 5] = 0.0  # a constant delta dimension: denormalised to its mean, not the raw output
+    model.fit_normaliser(states, actions, deltas)
+    return model.eval(), states, actions
+
+
+def _step_inputs(states: torch.Tensor, actions: torch.Tensor, batch: int, seed: int, outliers: bool = True):
+    generator = torch.Generator().manual_seed(seed)
+    rows = torch.randint(0, states.shape[0], (batch,), generator=generator)
+    state, action = states[rows].clone(), actions[rows].clone()
+    if outliers:  # far outside the fitted range: the clamp of the normalised features acts
+        state[::3] *= 40.0
+    return state, action
+
+
+def _torch_step(model, state, action, monkeypatch):
+    with monkeypatch.context() as patch, torch.no_grad():
+        patch.setenv("GN_FUSED", "0")
+        return model.predict_next(state, action)
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [{}, {"normalise": False}, {"relative_positions": False}, {"clip": 0.0}, {"renormalise_quaternions": False}],
+    ids=["default", "no-normaliser", "absolute-positions", "no-clip", "no-renormalisation"],
+)
+@pytest.mark.parametrize("preset_name", ["gn_best", "gn_decoders", "gn_fast"])
+@pytest.mark.parametrize("robot", ["half_cheetah", "ant"])
+def test_the_fused_step_equals_the_torch_path(robot: str, preset_name: str, changes: dict, monkeypatch) -> None:
+    model, states, actions = _fitted_model(robot, preset_name, **dict(changes))
+    # without a clamp, outliers drive the activations into the hundreds, where float32 sums in another order
+    # differ by more than 1e-5 of the output
+    state, action = _step_inputs(states, actions, 37, 3, outliers=changes.get("clip", 1.0) > 0)
+    with torch.no_grad():
+        out = model.predict_next(state, action)
+    assert model in fused.IOS, "the step did not run in the kernel"
+    expected = _torch_step(model, state, action, monkeypatch)
+    scale = expected.abs().clamp_min(1.0)
+    assert ((out - expected).abs() / scale).max() < 1e-5, ((out - expected).abs() / scale).max()
+    assert (expected - state).abs().max() > 1e-2  # the step moved the state: the comparison means something
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.parametrize("batch", [1, 17, 1000])
+def test_the_fused_step_for_any_batch_and_threads(batch: int, threads: int, monkeypatch) -> None:
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        model, states, actions = _fitted_model("ant", "gn_decoders", seed=batch)
+        state, action = _step_inputs(states, actions, batch, batch)
+        with torch.no_grad():
+            out = model.predict_next(state, action)
+        expected = _torch_step(model, state, action, monkeypatch)
+        assert torch.allclose(out, expected, atol=1e-5, rtol=1e-5)
+    finally:
+        torch.set_num_threads(previous)
+
+
+def test_the_fused_step_follows_a_refitted_normaliser(monkeypatch) -> None:
+    model, states, actions = _fitted_model("half_cheetah", "gn_best")
+    state, action = _step_inputs(states, actions, 20, 1)
+    with torch.no_grad():
+        before = model.predict_next(state, action)
+    model.fit_normaliser(states * 2.0, actions, (states[1:] - states[:-1]).repeat(2, 1)[: states.shape[0]])
+    with torch.no_grad():
+        after = model.predict_next(state, action)
+    assert (after - before).abs().max() > 1e-3
+    assert torch.allclose(after, _torch_step(model, state, action, monkeypatch), atol=1e-5, rtol=1e-5)
+
+
+def test_a_replaced_parameter_rebuilds_the_program(monkeypatch) -> None:
+    """Assigning a new Parameter (not an in-place change) is seen too (the structure generation)."""
+    model, states, actions = _fitted_model("half_cheetah", "gn_best")
+    state, action = _step_inputs(states, actions, 20, 2)
+    with torch.no_grad():
+        before = model.predict_next(state, action)
+        model.core.joint_head.weight = torch.nn.Parameter(model.core.joint_head.weight * 3.0)
+        after = model.predict_next(state, action)
+    assert (after - before).abs().max() > 1e-3
+    assert torch.allclose(after, _torch_step(model, state, action, monkeypatch), atol=1e-5, rtol=1e-5)
+
+
+def test_link_frame_features_take_the_network_kernel_only(monkeypatch) -> None:
+    """gn_link rotates features into each link's frame: that stays in torch, the network still runs fused."""
+    model = _model("half_cheetah", "gn_link")
+    state, action = _inputs(model.structure, 9, 4)
+    state[:, 3:7] = torch.nn.functional.normalize(state[:, 3:7], dim=-1)
+    with torch.no_grad():
+        out = model.predict_next(state, action)
+    assert model not in fused.IOS
+    assert fused.PROGRAMS[model.core][1] is not None
+    assert torch.allclose(out, _torch_step(model, state, action, monkeypatch), atol=1e-5, rtol=1e-5)
+
+
+def test_the_fused_step_refuses_mismatched_inputs() -> None:
+    model, states, actions = _fitted_model("half_cheetah", "gn_best")
+    state, action = _step_inputs(states, actions, 6, 3)
+    with torch.no_grad():
+        with pytest.raises(ValueError, match="must be"):
+            model.predict_next(state, action[:5])
+        with pytest.raises(ValueError, match="expected"):
+            model.predict_next(state, action[:, :-1])
+    program = fused.PROGRAMS[model.core][1]
+    with pytest.raises(ValueError, match="must be"):
+        program(state, action[:5])

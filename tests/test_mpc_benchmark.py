@@ -103,3 +103,27 @@ def test_a_model_with_the_fused_kernel_off_is_timed_beside_itself(capsys: pytest
         with pytest.raises(SystemExit):
             parse_args(["--models", bad])
     assert "nothing@torch" in capsys.readouterr().err
+
+
+def test_cells_are_timed_in_rounds_and_paired_with_the_mlp() -> None:
+    """Round r times one call of each cell in turn; each model's ratio to the MLP pairs the calls of a round."""
+    from gn_tools.bench.planning.timing import paired_ratio, timed_interleaved
+
+    calls: list[str] = []
+    timings = timed_interleaved(
+        {"a": lambda: calls.append("a"), "b": lambda: calls.append("b")}, {"a": 3, "b": 2}
+    )
+    assert calls == ["a", "b", "a", "b", "a", "b", "a"]  # warm-ups, then rounds (b stops after two)
+    assert timings["a"]["repeats"] == 3 and len(timings["a"]["seconds"]) == 3 and len(timings["b"]["seconds"]) == 2
+    assert paired_ratio([2.0, 9.0, 3.0], [1.0, 3.0, 1.0]) == 3.0  # median of 2, 3, 3
+    assert paired_ratio([1.0, 8.0], [2.0, 4.0]) == 1.25
+
+    config = BenchConfig(
+        planners=("random_shooting",), models=("gn_fast", "mlp"), candidates=4, horizon=2, repeats=2,
+        sweep_candidates=(), sweep_horizons=(), profile=False, quality_steps=0, threads=1, output="",
+    )
+    results = run(config)
+    rows = {row["model"]: row for row in results["headline"]["rows"]}
+    assert rows["mlp"]["paired_ratio_to_mlp"] == 1.0 and rows["gn_fast"]["paired_ratio_to_mlp"] > 0
+    assert "seconds" not in rows["gn_fast"]
+    assert "| vs mlp |" in format_report(results)

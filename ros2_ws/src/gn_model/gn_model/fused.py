@@ -6,6 +6,12 @@ per f, no LayerNorm, one GNB2 step: ``gn_best``, ``gn_fast``, ``gn_decoders``); 
 any machine where the kernel cannot be built, runs the torch path as before. Same function: the
 tests compare both to 1e-5.
 
+:meth:`gn_model.model.ForwardModel.predict_next` goes one step further on the same program
+(:meth:`FusedProgram.step`): the kernel reads the raw state and writes the next state, with the
+model's input transform (root-relative x / y, ``(x - mean) / std`` clamped) and output transform
+(``state + delta_mean + delta_scale * raw``, quaternions rescaled) in the tile's own loops
+(:func:`model_io`: the normaliser's statistics, cached like the weights).
+
 Why a kernel: at the MPC's batch the torch path's per-edge activations are a few MB each and the
 GN is bound by memory traffic (``docs/notes/issue-10.md``); the kernel takes a tile of graphs
 through both blocks with every intermediate in a small per-thread buffer.
@@ -17,9 +23,9 @@ after it) is composed into the layers that consume its output, so block 1's hidd
 
     he1_j = relu(x_s Ws + x_r Wr + p_j Wq + c1_j)               x: node features, p: (a, q, qdot)
     hn1_i = relu(x_i Wn + (sum_{j->i} he1_j) Wa' + cn1_i)        Wa' = Wa W_e,last
-    g1    = f_g(sum_i hn1_i Wgn' + sum_j he1_j Wge' + bg')        two layers, the second evaluated
-    he2_j = relu(hn1_s Vs' + x_s Vsx + hn1_r Vr' + x_r Vrx + he1_j Ve' + p_j Vq + g1 Vg + c2_j)
-    hn2_i = relu(hn1_i Un' + x_i Ux + (sum_{j->i} he2_j) Ua' + g1 Ug + cn2_i)
+    hg1   = relu(sum_i hn1_i Wgn' + sum_j he1_j Wge' + bg')        f_g's hidden layer; its output g1 only
+    he2_j = relu(hn1_s Vs' + x_s Vsx + hn1_r Vr' + x_r Vrx + he1_j Ve' + p_j Vq + hg1 Vg' + c2_j)   feeds
+    hn2_i = relu(hn1_i Un' + x_i Ux + (sum_{j->i} he2_j) Ua' + hg1 Ug' + cn2_i)     block 2: Vg' = W_g,last Vg
     node delta_i = hn2_i Wh' + bh'_i;  joint delta_j = (he2_j + he2_{J+j}) Wj' + bj'
 
 The constants c fold the biases, the one-hot node / joint ids and the edge directions. The
@@ -51,15 +57,37 @@ from gn_robot.layout import JOINT_FEATURES, NODE_FEATURES
 
 LOG = logging.getLogger(__name__)
 SOURCE = Path(__file__).with_name("fused_kernel.cpp")
-ABI_VERSION = 1
+ABI_VERSION = 2
 TILE = 16
 """Graphs per tile: gn_best's scratch is then about 400 kB per thread (tiles of 8, 16 and 32 measured within
 noise of each other at one thread, 8 slower at two)."""
 _NODE_OUT, _JOINT_OUT = 16, 8  # the kernel's padded head widths
 
 PROGRAMS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-"""network -> (parameter key, FusedProgram or None): outside the module, so that a deepcopy or pickle of
-the network never meets the ctypes pointers."""
+"""network -> (parameter key, FusedProgram or None, its parameters, :func:`structure_generation` when they were
+listed): outside the module, so that a deepcopy or pickle of the network never meets the ctypes pointers."""
+
+IOS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+"""forward model -> (statistics key, FusedIo): its input / output transforms for :func:`FusedProgram.step`."""
+
+_structure_generation = 0
+
+
+def _count_structure_change(*_: object) -> None:
+    global _structure_generation
+    _structure_generation += 1
+
+
+# Any parameter or submodule assigned anywhere bumps the generation: a cached program's key then needs no walk
+# over the module tree per call (the walk alone cost 40 us per step, 24 parameters: a plan makes 15 steps).
+torch.nn.modules.module.register_module_parameter_registration_hook(_count_structure_change)
+torch.nn.modules.module.register_module_module_registration_hook(_count_structure_change)
+
+
+def structure_generation() -> int:
+    """Bumped whenever any module in the process is given a new parameter or submodule."""
+    return _structure_generation
+
 
 DISABLED: weakref.WeakSet = weakref.WeakSet()
 """Networks that always take the torch path (:meth:`gn_model.model.ForwardModel.set_fused_inference`)."""
@@ -148,6 +176,8 @@ def library() -> ctypes.CDLL | None:
                 raise RuntimeError(f"{target}: ABI version {loaded.gn_fused_abi_version()}, expected {ABI_VERSION}")
             loaded.gn_fused_forward.restype = ctypes.c_int
             loaded.gn_fused_forward.argtypes = [ctypes.c_void_p] * 6 + [ctypes.c_int64, ctypes.c_int64]
+            loaded.gn_fused_step.restype = ctypes.c_int
+            loaded.gn_fused_step.argtypes = [ctypes.c_void_p] * 8 + [ctypes.c_int64, ctypes.c_int64]
             _library = loaded
         except (OSError, RuntimeError, subprocess.SubprocessError) as error:
             _load_error = str(error)
@@ -189,8 +219,7 @@ class FusedProgram:
     """The kernel's arguments for one set of weights (see the module docstring for the math)."""
 
     dims: torch.Tensor
-    """int64 [9]: nodes, joints, edges, hidden, global hidden, global latent (padded), per-node head,
-    state size, tile."""
+    """int64 [8]: nodes, joints, edges, hidden, global hidden (padded), per-node head, state size, tile."""
     topology: torch.Tensor
     """int64 [3 E]: senders, receivers, edge_joints."""
     weights: tuple[torch.Tensor, ...]
@@ -205,6 +234,10 @@ class FusedProgram:
         assert lib is not None
         features = features.contiguous()
         action = action.contiguous()
+        if features.dim() != 2 or action.dim() != 2 or features.shape[0] != action.shape[0]:
+            raise ValueError(
+                f"fused GN: features {tuple(features.shape)} and action {tuple(action.shape)} must be [B, S], [B, A]"
+            )
         if features.shape[1] != self.state_dim or action.shape[1] != self.num_joints:
             raise ValueError(
                 f"fused GN: features {tuple(features.shape)} / action {tuple(action.shape)}, "
@@ -224,6 +257,102 @@ class FusedProgram:
         if code:
             raise RuntimeError(f"fused GN kernel refused its dimensions ({self.dims.tolist()})")
         return out
+
+    def step(self, state: torch.Tensor, action: torch.Tensor, io: FusedIo) -> torch.Tensor:
+        """The whole model step: ``state [B, S]`` (SI, float32, CPU), ``action [B, A]`` -> next state ``[B, S]``
+        (:meth:`gn_model.model.ForwardModel.predict_next` with the transforms of ``io``)."""
+        lib = library()
+        assert lib is not None
+        state = state.contiguous()
+        action = action.contiguous()
+        if state.dim() != 2 or action.dim() != 2 or state.shape[0] != action.shape[0]:
+            raise ValueError(
+                f"fused GN: state {tuple(state.shape)} and action {tuple(action.shape)} must be [B, S], [B, A]"
+            )
+        if state.shape[1] != self.state_dim or action.shape[1] != self.num_joints:
+            raise ValueError(
+                f"fused GN: state {tuple(state.shape)} / action {tuple(action.shape)}, "
+                f"expected [B, {self.state_dim}] / [B, {self.num_joints}]"
+            )
+        out = state.new_empty(state.shape)
+        code = lib.gn_fused_step(
+            self.dims.data_ptr(),
+            self.topology.data_ptr(),
+            ctypes.addressof(self.pointers),
+            ctypes.addressof(io.pointers),
+            io.params.data_ptr(),
+            state.data_ptr(),
+            action.data_ptr(),
+            out.data_ptr(),
+            state.shape[0],
+            torch.get_num_threads(),
+        )
+        if code:
+            raise RuntimeError(f"fused GN kernel refused its dimensions ({self.dims.tolist()})")
+        return out
+
+
+@dataclass(frozen=True)
+class FusedIo:
+    """A forward model's input and output transforms, as :func:`FusedProgram.step` applies them in the kernel."""
+
+    arrays: tuple[torch.Tensor, ...]
+    """float32 contiguous, in the kernel's order (enum IoArray in fused_kernel.cpp)."""
+    pointers: ctypes.Array
+    params: torch.Tensor
+    """float32 [2]: clip (<= 0: none), renormalise quaternions (0 / 1)."""
+
+
+def build_io(model: torch.nn.Module) -> FusedIo:
+    """The transforms of ``model`` (a :class:`gn_model.model.ForwardModel` without link-frame features): its
+    normaliser's statistics (identity when disabled), its relative-position mask, its quaternion renormalisation."""
+    normaliser = model.normaliser
+    state_dim, action_dim = model.structure.state_dim, model.structure.action_dim
+    if normaliser.enabled:
+        statistics = [
+            normaliser.feature_mean,
+            normaliser.feature_std,
+            normaliser.action_mean,
+            normaliser.action_std,
+            normaliser.delta_mean,
+            normaliser.delta_output_scale,
+        ]
+        clip = float(normaliser.clip)
+    else:
+        zeros, ones = torch.zeros(state_dim), torch.ones(state_dim)
+        statistics = [zeros, ones, torch.zeros(action_dim), torch.ones(action_dim), zeros, ones]
+        clip = 0.0
+    arrays = tuple(a.detach().to("cpu", torch.float32).contiguous() for a in (*statistics, model.relative_mask))
+    pointers = (ctypes.c_void_p * len(arrays))(*(a.data_ptr() for a in arrays))
+    params = torch.tensor([clip, float(bool(model.config.renormalise_quaternions))], dtype=torch.float32)
+    return FusedIo(arrays, pointers, params)
+
+
+def model_io(model: torch.nn.Module) -> FusedIo:
+    """:func:`build_io` of ``model``, cached until its statistics change (in place or replaced)."""
+    normaliser = model.normaliser
+    tensors = (
+        normaliser.feature_mean,
+        normaliser.feature_std,
+        normaliser.action_mean,
+        normaliser.action_std,
+        normaliser.delta_mean,
+        normaliser.delta_std,
+        normaliser.delta_informative,
+        model.relative_mask,
+    )
+    key = (
+        tuple((t.data_ptr(), t._version) for t in tensors),
+        normaliser.enabled,
+        normaliser.clip,
+        model.config.renormalise_quaternions,
+    )
+    cached = IOS.get(model)
+    if cached is not None and cached[0] == key:
+        return cached[1]
+    io = build_io(model)
+    IOS[model] = (key, io)
+    return io
 
 
 def supported(network: torch.nn.Module) -> str | None:
@@ -334,7 +463,7 @@ def build_program(network: torch.nn.Module, tile: int = TILE) -> FusedProgram:
     joint_bias = joint_b + 2 * (joint_w @ bv_last)
 
     hidden, global_hidden = we.shape[0], wg.shape[0]
-    hp, hgp, lgp = _ceil8(hidden), _ceil8(global_hidden), _ceil8(latent_g)
+    hp, hgp = _ceil8(hidden), _ceil8(global_hidden)
 
     def rows(matrix: torch.Tensor, width: int) -> torch.Tensor:  # [R, C] constants padded to width
         return _pad(matrix, None, width)
@@ -349,9 +478,8 @@ def build_program(network: torch.nn.Module, tile: int = TILE) -> FusedProgram:
             (_kernel_matrix([wg_nodes @ wn_last], hp, hgp), _kernel_matrix([wg_edges @ we_last], hp, hgp))
         ),  # kG1 [2H, Hg]
         rows(bg1.view(1, -1), hgp),  # kBg1
-        _kernel_matrix([wg2], hgp, lgp),  # kG2 [Hg, Lg]
-        rows(bg2.view(1, -1), lgp),  # kBg2
-        _kernel_matrix([v[:, :latent_g], u[:, :latent_g]], lgp, hp),  # kGG [Lg, 2H]
+        _kernel_matrix([v[:, :latent_g] @ wg2, u[:, :latent_g] @ wg2], hgp, hp),  # kGG [Hg, 2H]
+        torch.cat([rows((m[:, :latent_g] @ bg2).view(1, -1), hp) for m in (v, u)], dim=1),  # kBgg [1, 2H]
         _kernel_matrix(
             [
                 v[:, s2 : s2 + latent_n] @ wn_last,
@@ -384,7 +512,7 @@ def build_program(network: torch.nn.Module, tile: int = TILE) -> FusedProgram:
     pointers = (ctypes.c_void_p * len(weights_f32))(*(w.data_ptr() for w in weights_f32))
     state_dim = num_nodes * NODE_FEATURES + num_joints * JOINT_FEATURES
     dims = torch.tensor(
-        [num_nodes, num_joints, senders.numel(), hp, hgp, lgp, int(isinstance(head, PerNodeLinear)), state_dim, tile],
+        [num_nodes, num_joints, senders.numel(), hp, hgp, int(isinstance(head, PerNodeLinear)), state_dim, tile],
         dtype=torch.int64,
     )
     topology = torch.cat((senders, receivers, network.edge_joints)).to(torch.int64).cpu().contiguous()

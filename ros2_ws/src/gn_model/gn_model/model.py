@@ -176,11 +176,29 @@ class ForwardModel(nn.Module):
     def predict_next(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """``s_{t+1}`` ``[B, S]`` (SI) for ``state [B, S]`` and ``action [B, A]``."""
         state = self._as_input(state)
+        if not torch.is_grad_enabled():
+            fused_next = self._fused_next(state, action)
+            if fused_next is not None:
+                return fused_next
         delta = self.predict_delta(state, action)
         next_state = delta.add_(state) if not torch.is_grad_enabled() else state + delta
         if self.config.renormalise_quaternions:
             next_state = renormalise_quaternions(next_state, self.structure.num_nodes)
         return next_state
+
+    def _fused_next(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor | None:
+        """The whole step in the fused kernel (features, normalisation, network, state update, quaternions:
+        :func:`gn_model.fused.FusedProgram.step`), or None where it does not apply (an MLP, link-frame
+        features, a reduced-precision planning core, the kernel off or unavailable)."""
+        if (
+            not isinstance(self.core, GraphNetwork)
+            or self.config.features.link_frame
+            or self.__dict__.get("_planning_core") is not None
+        ):
+            return None
+        action = self._as_input(action)
+        program = self.core._fused_program(state, action)
+        return None if program is None else program.step(state, action, fused.model_io(self))
 
     def rollout(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Open-loop states ``[B, H, S]`` (s_{t+1} ... s_{t+H}) from ``state [B, S]``, ``actions [B, H, A]``."""

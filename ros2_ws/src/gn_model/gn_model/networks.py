@@ -533,8 +533,10 @@ class GraphNetwork(nn.Module):
         return deltas_to_state_delta(node_deltas, joint_deltas)
 
     def _fused_program(self, features: torch.Tensor, action: torch.Tensor) -> fused.FusedProgram | None:
-        """The fused kernel's program for the current weights (rebuilt when any parameter changed:
-        keyed on each parameter's storage and in-place version), or None where it does not apply."""
+        """The fused kernel's program for the current weights, or None where it does not apply. Rebuilt when
+        any parameter changed (keyed on each parameter's storage and in-place version); the list of parameters
+        is read again whenever :func:`gn_model.fused.structure_generation` moved (a parameter or submodule
+        assigned anywhere)."""
         if (
             features.dtype != torch.float32
             or action.dtype != torch.float32
@@ -543,14 +545,19 @@ class GraphNetwork(nn.Module):
             or not fused.enabled(self)
         ):
             return None
-        key = tuple((p.data_ptr(), p._version, p.dtype) for p in self.parameters())
         cached = fused.PROGRAMS.get(self)
+        generation = fused.structure_generation()
+        # the walk over the module tree only when something somewhere was assigned since the last call
+        parameters = cached[2] if cached is not None and cached[3] == generation else tuple(self.parameters())
+        key = tuple((p.data_ptr(), p._version, p.dtype) for p in parameters)
         if cached is not None and cached[0] == key:
+            if cached[3] != generation:
+                fused.PROGRAMS[self] = (key, cached[1], parameters, generation)
             return cached[1]
         program = None
-        if fused.supported(self) is None and next(self.parameters()).dtype == torch.float32 and fused.library():
+        if fused.supported(self) is None and parameters[0].dtype == torch.float32 and fused.library():
             program = fused.build_program(self)
-        fused.PROGRAMS[self] = (key, program)
+        fused.PROGRAMS[self] = (key, program, parameters, generation)
         return program
 
     def heads(self, nodes: torch.Tensor, edges: torch.Tensor) -> torch.Tensor:

@@ -10,8 +10,10 @@ few minutes on 2 CPU cores; results go to a JSON file and a printed table. Secti
    measured best (``gn_best``), ``gn_fast`` = its smaller GN preset for planning (``gn_fast``: 0.36x the FLOPs),
    ``gn128`` = the naive baseline GN of the project's first measurement (hidden (128, 128), latents 128: about
    55 GFLOP per plan; timed with random shooting only), ``mlp`` = the (512, 512) MLP. ``vs gn128`` = time /
-   (gn128's time per evaluated sequence x evaluations), measured in the same run; the optimised objective is also
-   compared with a naive rollout loop.
+   (gn128's time per evaluated sequence x evaluations), measured in the same run; ``vs mlp`` = the median over
+   rounds of time / the MLP's time in the same round (the cells are timed in rounds, one plan of each in turn,
+   so a slow spell of a shared machine falls on every model alike); the optimised objective is also compared
+   with a naive rollout loop.
 2. sweep: random shooting time over K (at H) and over H (at K), per model.
 3. profile: torch.profiler of one GN plan (top operators), cProfile of one oracle plan, and the split of a plan
    into model steps / reward / planner sampling.

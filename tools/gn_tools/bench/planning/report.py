@@ -25,14 +25,14 @@ def format_report(results: dict[str, Any]) -> str:
     headline = results.get("headline")
     if headline:
         lines.append("")
-        lines.append("| model | planner | evaluations | median ms | min ms | max ms | CPU ms | vs gn128 |")
-        lines.append("|---|---|---:|---:|---:|---:|---:|---:|")
+        lines.append("| model | planner | evaluations | median ms | min ms | max ms | CPU ms | vs gn128 | vs mlp |")
+        lines.append("|---|---|---:|---:|---:|---:|---:|---:|---:|")
         for row in headline["rows"]:
-            ratio = row.get("ratio_to_gn128")
+            ratio, to_mlp = row.get("ratio_to_gn128"), row.get("paired_ratio_to_mlp")
             lines.append(
                 f"| {row['model']} | {row['planner']} | {row['evaluations']} | {row['median_ms']:.1f} | "
                 f"{row['min_ms']:.1f} | {row['max_ms']:.1f} | {row['cpu_ms']:.1f} | "
-                f"{'' if ratio is None else f'{ratio:.2f}'} |"
+                f"{'' if ratio is None else f'{ratio:.2f}'} | {'' if to_mlp is None else f'{to_mlp:.3f}'} |"
             )
         gflop = ", ".join(f"{name} {value:.1f}" for name, value in headline["gflop_per_plan"].items())
         lines.append(f"\nGFLOP per K x H model steps: {gflop}")

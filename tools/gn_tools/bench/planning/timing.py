@@ -38,6 +38,40 @@ def timed(function: Callable[[], Any], repeats: int) -> dict[str, float]:
     }
 
 
+def timed_interleaved(functions: dict[Any, Callable[[], Any]], repeats: dict[Any, int]) -> dict[Any, dict[str, Any]]:
+    """:func:`timed` of several functions in rounds (round r calls each function that wants more than r repeats,
+    in turn), so that a slow spell of the machine falls on all of them alike; each result also keeps its
+    per-round ``seconds`` for ratios paired by round."""
+    for function in functions.values():
+        function()  # warm-up
+    seconds: dict[Any, list[float]] = {key: [] for key in functions}
+    cpu_seconds: dict[Any, list[float]] = {key: [] for key in functions}
+    for round_index in range(max(repeats.values(), default=0)):
+        for key, function in functions.items():
+            if round_index >= repeats[key]:
+                continue
+            start, cpu_start = time.perf_counter(), time.process_time()
+            function()
+            seconds[key].append(time.perf_counter() - start)
+            cpu_seconds[key].append(time.process_time() - cpu_start)
+    return {
+        key: {
+            "median_ms": 1e3 * statistics.median(seconds[key]),
+            "min_ms": 1e3 * min(seconds[key]),
+            "max_ms": 1e3 * max(seconds[key]),
+            "cpu_ms": 1e3 * statistics.median(cpu_seconds[key]),
+            "repeats": repeats[key],
+            "seconds": seconds[key],
+        }
+        for key in functions
+    }
+
+
+def paired_ratio(numerator: list[float], denominator: list[float]) -> float:
+    """Median over the rounds both ran of numerator / denominator (times of the same round)."""
+    return statistics.median(a / b for a, b in zip(numerator, denominator, strict=False))
+
+
 def calibration_ms() -> float:
     """Median ms of a fixed float32 GEMM workload (0.54 GFLOP): compare it across sections and runs to see whether
     other processes were competing for the cores while a section ran."""
@@ -86,22 +120,34 @@ def naive_objective(model: DynamicsModel, reward: TaskReward, state: torch.Tenso
     return objective
 
 
-
 # --- 1. headline ----------------------------------------------------------------------------------
 def headline(bench: PlanningBench) -> None:
     """``plan()`` time per planner x model at K, H; the ratio to the naive GN; GFLOP; objective vs naive loop."""
     config = bench.config
-    rows = []
+    cells, functions, repeats, evaluations = [], {}, {}, {}
     for model_name in bench.available(config.models):
         factory = bench.objective_factory(model_name)
         for planner_name in config.planners:
             if model_name == "gn128" and planner_name != "random_shooting":
                 continue  # the naive baseline: one objective call per plan is enough for the model ratio
             planner = bench.planner(planner_name, config.candidates, config.horizon, config.iterations)
-            timing = timed(lambda p=planner, f=factory: p.plan(f(bench.state_np)), bench.repeats_for(model_name))
-            evaluations = planner.plan(factory(bench.state_np)).evaluations
-            rows.append({"model": model_name, "planner": planner_name, "evaluations": evaluations, **timing})
-            print(f"  headline {model_name:7s} {planner_name:16s} {timing['median_ms']:9.1f} ms", flush=True)
+            cell = (model_name, planner_name)
+            cells.append(cell)
+            functions[cell] = lambda p=planner, f=factory: p.plan(f(bench.state_np))
+            repeats[cell] = bench.repeats_for(model_name)
+            evaluations[cell] = planner.plan(factory(bench.state_np)).evaluations
+    # every cell timed in rounds: the ratios between models hold even when the machine's speed drifts
+    timings = timed_interleaved(functions, repeats)
+    rows = []
+    for model_name, planner_name in cells:
+        timing = dict(timings[model_name, planner_name])
+        seconds = timing.pop("seconds")
+        row = {"model": model_name, "planner": planner_name, "evaluations": evaluations[model_name, planner_name]}
+        row.update(timing)
+        if ("mlp", planner_name) in timings:
+            row["paired_ratio_to_mlp"] = paired_ratio(seconds, timings["mlp", planner_name]["seconds"])
+        rows.append(row)
+        print(f"  headline {model_name:7s} {planner_name:16s} {timing['median_ms']:9.1f} ms", flush=True)
     # Ratio to the naive GN's cost per evaluated sequence (its random-shooting plan evaluates K of them).
     naive_rows = [r for r in rows if r["model"] == "gn128"]
     if naive_rows:
