@@ -101,7 +101,7 @@ def test_paper_long_is_the_paper_gn_with_the_mlps_epochs() -> None:
 
 
 def test_architecture_defaults_and_mismatches() -> None:
-    assert resolve_preset("gn").model.preset == DEFAULT_PRESETS["gn"] == "gn_best"
+    assert resolve_preset("gn").model.preset == DEFAULT_PRESETS["gn"] == "gn_decoders"
     assert resolve_preset("mlp").model.architecture == "mlp"
     with pytest.raises(ValueError):
         resolve_preset("mlp", "paper")

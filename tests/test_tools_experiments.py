@@ -559,7 +559,7 @@ def test_learning_curve_smoke_end_to_end(tmp_path: Path) -> None:
     results = run_experiment(config, out)
     assert results["status"] == "done" and json.loads((out / "results.json").read_text()) == results
     assert [r["name"] for r in results["runs"]] == [
-        "learn_half_cheetah_gn-gn_best",
+        "learn_half_cheetah_gn-gn_decoders",
         "learn_half_cheetah_mlp-mlp",
         "bound_half_cheetah_oracle",
         "bound_half_cheetah_random",
@@ -591,7 +591,7 @@ def test_learning_curve_smoke_end_to_end(tmp_path: Path) -> None:
     for name in ("learning_curve.png", "table.md"):
         assert (out / name).stat().st_size > 0
     table = (out / "table.md").read_text()
-    assert "| samples | gn-gn_best | mlp-mlp |" in table and "![learning_curve](learning_curve.png)" in table
+    assert "| samples | gn-gn_decoders | mlp-mlp |" in table and "![learning_curve](learning_curve.png)" in table
     assert "| cell | oracle | random |" in table
     assert all(
         r["seed"] == 0 and r["provenance"]["commit"] and r["provenance"]["machine"]["cpus"] for r in results["runs"]

@@ -28,7 +28,7 @@ policy:                            # model-free policies among models (trpo, ner
   eval_episodes: 3                 # deterministic episodes per checkpoint's evaluation
   n_steps: 0                       # samples per TRPO update; 0: train_policy's 1024
 smoke:                             # --smoke: the same procedure in 1-2 minutes on 2 cores, with the repo's
-  models: [gn:gn_best, mlp:mlp]    # presets (the paper GN trains 20x slower; the first training pays a torch warm-up)
+  models: [gn:gn_decoders, mlp:mlp]    # presets (the paper GN trains 20x slower; the first training pays a torch warm-up)
   episode_steps: 50
   planner: {candidates: 32, horizon: 4}
   train: {steps: 2000, random_steps: 100, train_every: 100, epochs_per_update: 1}  # first training: ~10 s

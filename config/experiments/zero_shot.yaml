@@ -23,7 +23,7 @@ policy:                            # the model-free policies among models (trpo,
   eval_every: 10000
   eval_episodes: 3
 smoke:                             # --smoke: the same procedure, small (the repo's presets: faster)
-  models: [gn:gn_best, mlp:mlp]
+  models: [gn:gn_decoders, mlp:mlp]
   episode_steps: 50
   planner: {candidates: 32, horizon: 4}
   train: {steps: 2500, random_steps: 100, train_every: 100, epochs_per_update: 1}  # the first training: ~10 s

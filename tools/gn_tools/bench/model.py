@@ -142,7 +142,7 @@ class BenchmarkConfig:
 
     robot: str = "half_cheetah"
     """``half_cheetah`` or ``ant``."""
-    presets: tuple[str, ...] = ("paper", "gn_best", "mlp", "mlp_tuned")
+    presets: tuple[str, ...] = ("paper", "gn_decoders", "mlp", "mlp_tuned")
     """Presets to train and compare."""
     train_transitions: int = 10000
     """Healthy training transitions (20% of the episodes are the trainer's validation split)."""

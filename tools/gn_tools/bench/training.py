@@ -100,7 +100,7 @@ class TrainingBenchConfig:
 
     robot: str = "half_cheetah"
     """``half_cheetah`` or ``ant``."""
-    presets: tuple[str, ...] = ("gn_best", "mlp")
+    presets: tuple[str, ...] = ("gn_decoders", "mlp")
     """Model presets (their batch size and learning rate; the schedule sets epochs or steps)."""
     schedules: tuple[Schedule, ...] = (Schedule(epochs=30), Schedule(gradient_steps=2000))
     """Retraining schedules to compare (the first is the reference)."""

@@ -40,7 +40,7 @@ class PresetTraining:
     """What a model preset trains with: ``gn_model.presets``' own ``TrainConfig`` objects, not copies."""
 
     preset: str
-    """Resolved preset name (``gn_best`` for ``gn`` without a preset)."""
+    """Resolved preset name (``gn_decoders``, the default, for ``gn`` without a preset)."""
     train: TrainConfig
     """Training from scratch (the node uses its batch size and learning rate when the run sets 0)."""
     finetune: TrainConfig

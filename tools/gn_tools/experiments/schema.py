@@ -107,7 +107,7 @@ class ModelChoice:
     architecture: str
     """``gn`` or ``mlp`` (``model.architecture``), or a policy algorithm of :data:`POLICY_ALGORITHMS`."""
     preset: str = ""
-    """``model.preset``; '' : the architecture's default (gn_best / mlp); always '' for a policy."""
+    """``model.preset``; '' : the architecture's default (gn_decoders / mlp); always '' for a policy."""
 
     @property
     def label(self) -> str:

@@ -1,5 +1,5 @@
 # Parameters of gn_model/model_node (see `gn_model.config.ModelNodeConfig` for every field's
-# meaning). The model and training preset is `preset`, by default the architecture's (gn: gn_best,
+# meaning). The model and training preset is `preset`, by default the architecture's (gn: gn_decoders,
 # mlp: mlp; gn_model/presets.py); these values override its epochs, batch size, learning rate and seed.
 gn_model:
   ros__parameters:
@@ -13,8 +13,8 @@ gn_model:
     validation_fraction: 0.2  # share held out for the validation loss (0: train on everything)
     validation_block: 100     # steps per held-out block of the validation split (0: whole episodes)
     first_training_when_idle: 2.0   # s without new data and no weights yet: train on what there is
-    batch_size: 0             # 0: the preset's (gn_best 64)
-    learning_rate: 0.0        # 0: the preset's (gn_best 2e-3, cosine)
+    batch_size: 0             # 0: the preset's (gn_decoders, gn_best: 64)
+    learning_rate: 0.0        # 0: the preset's (gn_decoders, gn_best: 2e-3, cosine)
     init_weights: ""          # checkpoint to fine-tune from ("": data_dir's checkpoint, else from scratch)
     seed: 0
     preset: ""                # "" = the architecture's default; paper | paper_long | gn_best | gn_fast | mlp | mlp_tuned | mlp_paper, or a candidate (presets.py)

@@ -219,7 +219,7 @@ class ModelNodeConfig:
     """The ``gn_model`` node's ROS parameters (``config/model.yaml``), checked."""
 
     architecture: str = "gn"
-    """``gn`` or ``mlp``; the preset is the architecture's default (gn: ``gn_best``, mlp: ``mlp``)."""
+    """``gn`` or ``mlp``; the preset is the architecture's default (gn: ``gn_decoders``, mlp: ``mlp``)."""
     device: str = "cpu"
     """Torch device for training, e.g. ``cpu`` or ``cuda:0``."""
     data_dir: str = "$ROS_HOME/gn_model"
@@ -253,9 +253,9 @@ class ModelNodeConfig:
     for the first weights (``gn_mpc`` ``wait_for_weights``) stops the data, so a transition lost at the
     start (before this node subscribed) would otherwise stall the run forever; 0: never."""
     batch_size: int = 0
-    """Training batch size; 0: the preset's (gn_best 64), which its other settings were tuned with."""
+    """Training batch size; 0: the preset's (gn_decoders / gn_best 64), which its other settings were tuned with."""
     learning_rate: float = 0.0
-    """Training learning rate (peak of a cosine schedule); 0: the preset's (gn_best 2e-3)."""
+    """Training learning rate (peak of a cosine schedule); 0: the preset's (gn_decoders / gn_best 2e-3)."""
     init_weights: str = ""
     """Checkpoint file to fine-tune from ('' : start from the data_dir checkpoint, else from scratch)."""
     seed: int = 0

@@ -65,9 +65,10 @@ mlp_link      mlp   mlp_tuned on the link-frame features and targets of gn_link 
                     for both architectures).
 ============  ====  ===================================================================================
 
-The default preset of an architecture (:data:`DEFAULT_PRESETS`) is ``gn_best`` for ``gn`` and
-``mlp`` for ``mlp`` (``gn_fast`` is chosen by name). ``finetune`` is what the benchmark uses to
-adapt a trained model to a fault.
+The default preset of an architecture (:data:`DEFAULT_PRESETS`) is ``gn_decoders`` for ``gn``
+(gn_best with a head per link: the candidate that met issue 14's bar, ``docs/notes/issue-14.md``;
+gn_best was the default before) and ``mlp`` for ``mlp`` (``gn_fast`` is chosen by name).
+``finetune`` is what the benchmark uses to adapt a trained model to a fault.
 """
 
 from __future__ import annotations
@@ -267,7 +268,7 @@ PRESETS.update(
     }
 )
 
-DEFAULT_PRESETS = {"gn": "gn_best", "mlp": "mlp"}
+DEFAULT_PRESETS = {"gn": "gn_decoders", "mlp": "mlp"}
 """Preset used when only the architecture is given."""
 
 

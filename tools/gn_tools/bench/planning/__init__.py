@@ -7,9 +7,10 @@ few minutes on 2 CPU cores; results go to a JSON file and a printed table. Secti
 1. headline: ``plan()`` wall time (objective construction included) at K candidates, H steps, for every
    planner x model; CEM/MPPI evaluate K sequences per iteration. The learned models are gn_model's presets with
    untrained weights (the cost of a forward pass does not depend on the weights): ``gn`` = the GN preset gn_model
-   measured best (``gn_best``), ``gn_fast`` = its smaller GN preset for planning (``gn_fast``: 0.36x the FLOPs),
-   ``gn128`` = the naive baseline GN of the project's first measurement (hidden (128, 128), latents 128: about
-   55 GFLOP per plan; timed with random shooting only), ``mlp`` = the (512, 512) MLP. ``vs gn128`` = time /
+   measured best, its default (``gn_decoders``; ``gn_best`` before 2026-12-22: pass ``preset:gn_best``),
+   ``gn_fast`` = its smaller GN preset for planning (``gn_fast``: 0.36x the FLOPs), ``gn128`` = the naive
+   baseline GN of the project's first measurement (hidden (128, 128), latents 128: about 55 GFLOP per plan;
+   timed with random shooting only), ``mlp`` = the (512, 512) MLP. ``vs gn128`` = time /
    (gn128's time per evaluated sequence x evaluations), measured in the same run; ``vs mlp`` = the median over
    rounds of time / the MLP's time in the same round (the cells are timed in rounds, one plan of each in turn,
    so a slow spell of a shared machine falls on every model alike); the optimised objective is also compared

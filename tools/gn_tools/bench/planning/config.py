@@ -25,8 +25,8 @@ class BenchConfig:
     planners: tuple[str, ...] = PLANNERS
     """Planners of the headline and the quality runs."""
     models: tuple[str, ...] = MODELS
-    """Models of the headline: ``gn`` (gn_best), ``gn_fast``, ``gn128`` (naive baseline), ``mlp``, ``oracle``,
-    ``preset:NAME``; a learned one + ``@torch``: with the GN's fused kernel off."""
+    """Models of the headline: ``gn`` (the default GN preset, gn_decoders), ``gn_fast``, ``gn128`` (naive
+    baseline), ``mlp``, ``oracle``, ``preset:NAME``; a learned one + ``@torch``: with the GN's fused kernel off."""
     candidates: int = 1000
     """K of the headline (per iteration for CEM and MPPI)."""
     horizon: int = 15
