@@ -230,63 +230,34 @@ class FusedProgram:
 
     def __call__(self, features: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """``features [B, S]``, ``action [B, A]`` (model units, float32, CPU) -> delta ``[B, S]``."""
-        lib = library()
-        assert lib is not None
-        features = features.contiguous()
-        action = action.contiguous()
-        if features.dim() != 2 or action.dim() != 2 or features.shape[0] != action.shape[0]:
-            raise ValueError(
-                f"fused GN: features {tuple(features.shape)} and action {tuple(action.shape)} must be [B, S], [B, A]"
-            )
-        if features.shape[1] != self.state_dim or action.shape[1] != self.num_joints:
-            raise ValueError(
-                f"fused GN: features {tuple(features.shape)} / action {tuple(action.shape)}, "
-                f"expected [B, {self.state_dim}] / [B, {self.num_joints}]"
-            )
-        out = features.new_empty(features.shape)
-        code = lib.gn_fused_forward(
-            self.dims.data_ptr(),
-            self.topology.data_ptr(),
-            ctypes.addressof(self.pointers),
-            features.data_ptr(),
-            action.data_ptr(),
-            out.data_ptr(),
-            features.shape[0],
-            torch.get_num_threads(),
-        )
-        if code:
-            raise RuntimeError(f"fused GN kernel refused its dimensions ({self.dims.tolist()})")
-        return out
+        return self._run(features, action, None)
 
     def step(self, state: torch.Tensor, action: torch.Tensor, io: FusedIo) -> torch.Tensor:
         """The whole model step: ``state [B, S]`` (SI, float32, CPU), ``action [B, A]`` -> next state ``[B, S]``
         (:meth:`gn_model.model.ForwardModel.predict_next` with the transforms of ``io``)."""
+        return self._run(state, action, io)
+
+    def _run(self, values: torch.Tensor, action: torch.Tensor, io: FusedIo | None) -> torch.Tensor:
         lib = library()
         assert lib is not None
-        state = state.contiguous()
+        values = values.contiguous()
         action = action.contiguous()
-        if state.dim() != 2 or action.dim() != 2 or state.shape[0] != action.shape[0]:
+        if values.dim() != 2 or action.dim() != 2 or values.shape[0] != action.shape[0]:
             raise ValueError(
-                f"fused GN: state {tuple(state.shape)} and action {tuple(action.shape)} must be [B, S], [B, A]"
+                f"fused GN: inputs {tuple(values.shape)} and action {tuple(action.shape)} must be [B, S], [B, A]"
             )
-        if state.shape[1] != self.state_dim or action.shape[1] != self.num_joints:
+        if values.shape[1] != self.state_dim or action.shape[1] != self.num_joints:
             raise ValueError(
-                f"fused GN: state {tuple(state.shape)} / action {tuple(action.shape)}, "
+                f"fused GN: inputs {tuple(values.shape)} / action {tuple(action.shape)}, "
                 f"expected [B, {self.state_dim}] / [B, {self.num_joints}]"
             )
-        out = state.new_empty(state.shape)
-        code = lib.gn_fused_step(
-            self.dims.data_ptr(),
-            self.topology.data_ptr(),
-            ctypes.addressof(self.pointers),
-            ctypes.addressof(io.pointers),
-            io.params.data_ptr(),
-            state.data_ptr(),
-            action.data_ptr(),
-            out.data_ptr(),
-            state.shape[0],
-            torch.get_num_threads(),
-        )
+        out = values.new_empty(values.shape)
+        program = (self.dims.data_ptr(), self.topology.data_ptr(), ctypes.addressof(self.pointers))
+        arrays = (values.data_ptr(), action.data_ptr(), out.data_ptr(), values.shape[0], torch.get_num_threads())
+        if io is None:
+            code = lib.gn_fused_forward(*program, *arrays)
+        else:
+            code = lib.gn_fused_step(*program, ctypes.addressof(io.pointers), io.params.data_ptr(), *arrays)
         if code:
             raise RuntimeError(f"fused GN kernel refused its dimensions ({self.dims.tolist()})")
         return out
