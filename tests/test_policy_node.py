@@ -8,6 +8,7 @@ actions are clipped to the control range of ``gn_sim/robot_description``; diagno
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -86,15 +87,22 @@ def test_policy_node_answers_like_the_mpc(tmp_path: Path, ros_context) -> None: 
         # a narrower control range in the robot description: actions clipped to it
         narrow = base_mjcf("half_cheetah").replace('ctrlrange="-1 1"', 'ctrlrange="-0.5 0.5"')
         description_pub.publish(String(data=narrow))
-        stepped = simulator.step(np.zeros(6))
-        second = message(stepped)
-        assert spin_until(
-            probe,
-            lambda: send_until_answered(second, len(probe.actions) + 1, 1.0) and probe.actions[-1].step == 1,
-            20.0,
-        )
+
+        def answer_to(msg: RobotState):  # noqa: ANN202
+            return next((a for a in reversed(probe.actions) if (a.episode, a.step) == (msg.episode, msg.step)), None)
+
+        # The description and the states travel on different topics, so a busy node may answer a state before
+        # the new range reaches it (and answers a repeat with its first answer): a new state each try, until
+        # one is answered within the new range.
+        deadline = time.monotonic() + 30.0
+        second, answer = None, None
+        while time.monotonic() < deadline and (answer is None or np.abs(answer.action).max() > 0.5):
+            second = message(simulator.step(np.zeros(6)))
+            spin_until(probe, lambda m=second: answer_to(m) is not None or state_pub.publish(m), 2.0)
+            answer = answer_to(second)
+        assert answer is not None and second is not None
         clipped = np.clip(controller.act(state_vector_from_msg(second)), -0.5, 0.5)
-        assert np.allclose(probe.actions[-1].action, clipped, atol=1e-6) and np.abs(clipped).max() == 0.5
+        assert np.allclose(answer.action, clipped, atol=1e-6) and np.abs(clipped).max() == 0.5
         # refused: a final state, a NaN state, a state of another robot; nothing is published for them
         spin_until(probe, lambda: False, 1.0)  # the answers to repeats still on their way
         count = len(probe.actions)
@@ -115,7 +123,8 @@ def test_policy_node_answers_like_the_mpc(tmp_path: Path, ros_context) -> None: 
         assert set(values) == {"policy", "act_ms_p50", "act_ms_p99", "process_cpu_s"}
         assert float(values["process_cpu_s"]) > 0  # CPU seconds of the process so far
         log = (tmp_path / "node.log").read_text()
-        assert "refused state 0/3: the state has NaN" in log  # (the warnings are throttled: one per 5 s)
+        # (the warnings are throttled: one per 5 s)
+        assert f"refused state 0/{nan_state.step}: the state has NaN" in log
     finally:
         probe.destroy_node()
         assert stop_node(process) == 0
