@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import os
+import sys
 import threading
 
 import numpy as np
@@ -96,6 +98,27 @@ def test_background_training_reports_progress_and_leaves_the_live_model_alone(he
     cancelled.cancel()
     assert cancelled.wait(timeout=60)
     assert cancelled.result is not None and cancelled.result.stopped and cancelled.result.epochs < 500
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="per-thread nice values are Linux's")
+def test_background_training_runs_nicer_and_leaves_the_caller_as_it_was(healthy: TransitionData) -> None:
+    model = build_model("mlp", "mlp", TOPOLOGY, seed=0)
+    caller = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    seen: list[int] = []  # the training thread's own nice value, read inside it
+    job = BackgroundTraining(
+        model,
+        dataclasses.replace(preset("mlp").train, epochs=1),
+        healthy,
+        progress=lambda _: seen.append(os.getpriority(os.PRIO_PROCESS, threading.get_native_id())),
+        niceness=5,
+    )
+    assert job.wait(timeout=120) and job.error is None
+    assert job.niceness_applied is True and seen == [min(19, caller + 5)]
+    assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == caller
+    plain = BackgroundTraining(model, dataclasses.replace(preset("mlp").train, epochs=1), healthy)
+    assert plain.wait(timeout=120) and plain.niceness_applied is None
+    with pytest.raises(ValueError, match="niceness"):
+        BackgroundTraining(model, preset("mlp").train, healthy, niceness=20)
 
 
 def test_multi_step_loss_is_the_open_loop_error() -> None:

@@ -6,9 +6,11 @@ on the GN that model_node trains online from the random phase.
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
+from nav_msgs.msg import Path as PathMsg
 from ros_helpers import Probe, spin_until, start_node, stop_node
 from std_srvs.srv import Trigger
 
@@ -17,6 +19,8 @@ MPC_STEPS = 100
 LEARNED_RANDOM_STEPS = 10000
 LEARNED_MPC_STEPS = 150
 WINDOW = 50
+PATH_RATE = 4.0
+"""gn_mpc's ``path_rate`` in the oracle test: far fewer paths than planned actions."""
 
 
 def _control_rewards(probe) -> list[float]:  # noqa: ANN001
@@ -105,11 +109,16 @@ def test_mpc_node_on_the_oracle_runs_forward_faster_than_random(tmp_path, ros_co
             "iterations": 2,
             "random_steps": RANDOM_STEPS,
             "action_subscribers": 2,  # the simulator and the probe: no random step happens before the probe hears it
+            "path_rate": PATH_RATE,
         },
         tmp_path / "mpc.log",
     )
+    path_times: list[float] = []
+    probe.create_subscription(PathMsg, "gn_mpc/predicted_path", lambda _: path_times.append(time.monotonic()), 10)
     try:
+        started = time.monotonic()
         mpc_mean, threshold = _beats_random(probe, RANDOM_STEPS, MPC_STEPS, tmp_path / "mpc.log", 180.0)
+        elapsed = time.monotonic() - started
         diagnostics = probe.diagnostic_values("gn_mpc")
     finally:
         probe.destroy_node()
@@ -117,6 +126,12 @@ def test_mpc_node_on_the_oracle_runs_forward_faster_than_random(tmp_path, ros_co
             stop_node(process)
     assert mpc_mean > threshold, (mpc_mean, threshold)
     assert float(diagnostics["plan_ms_p50"]) > 0 and diagnostics["mode"] == "mpc"
+    # predicted paths come, at most path_rate a second: fewer than the planned actions (>= MPC_STEPS)
+    planned = int(diagnostics["states_answered"]) - RANDOM_STEPS
+    assert 1 <= len(path_times) <= PATH_RATE * elapsed + 2, (len(path_times), elapsed)
+    assert len(path_times) < planned, (len(path_times), planned)
+    gaps = np.diff(path_times)
+    assert len(gaps) == 0 or np.median(gaps) >= 0.8 / PATH_RATE, gaps
 
 
 def test_mpc_node_on_the_online_learned_gn_runs_forward_faster_than_random(tmp_path, ros_context) -> None:  # noqa: ANN001

@@ -43,7 +43,14 @@ def bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
                 "nodes": ["sim", "mpc"],
                 "params": {
                     "gn_sim": {"terrain": "blocks", "mode": "lockstep", "action_timeout": 0.2, "scene_rate": 10.0},
-                    "gn_mpc": {"model": "oracle", "planner": "cem", "candidates": 16, "horizon": 4, "iterations": 1},
+                    "gn_mpc": {
+                        "model": "oracle",
+                        "planner": "cem",
+                        "candidates": 16,
+                        "horizon": 4,
+                        "iterations": 1,
+                        "path_rate": 0.0,  # a path after every planned action, each checked below
+                    },
                 },
                 "stop_timeout": 5.0,
             }

@@ -71,3 +71,24 @@ def test_bad_arguments_are_refused(capsys: pytest.CaptureFixture[str]) -> None:
             parse_args(argv)
         assert exit_info.value.code == 2
     assert "random-steps" in capsys.readouterr().err
+
+
+def test_plot_writes_one_png_of_the_curves_and_refuses_bad_arguments(tmp_path, capsys) -> None:  # noqa: ANN001
+    import json
+
+    from gn_tools.bench.loop import main
+
+    run = tmp_path / "run" / "bench_loop.json"
+    run.parent.mkdir()
+    metrics = loop_metrics(_bag(), random_steps=100)
+    run.write_text(json.dumps({"random_steps": 100, **metrics}))
+    out = tmp_path / "curves.png"
+    assert main(["--plot", str(out), f"{run}:first", str(run)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 5000
+    for bad in (["--plot", str(out)], ["--plot", str(tmp_path / "curves.svg"), str(run)]):
+        with pytest.raises(SystemExit):
+            parse_args(bad)
+    empty = tmp_path / "empty.json"
+    empty.write_text(json.dumps({**json.loads(run.read_text()), "return_per_1000_steps": []}))
+    with pytest.raises(ValueError, match="no return curve"):
+        main(["--plot", str(tmp_path / "x.png"), str(empty)])

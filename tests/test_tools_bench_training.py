@@ -98,3 +98,20 @@ def test_replay_of_a_recorded_run_fine_tunes_a_checkpoint(tmp_path: Path) -> Non
     assert main([*arguments[:-6], "--transitions", "800", "--train-every", "400", "--out", str(tmp_path / "b")]) == 2
     with pytest.raises(SystemExit):
         main(["--init", str(checkpoint)])
+
+
+def test_throughput_runs_the_cases_in_rounds_and_pairs_the_gn_with_the_mlp(monkeypatch: pytest.MonkeyPatch) -> None:
+    import gn_tools.bench.training as training
+
+    monkeypatch.setattr(training, "THROUGHPUT_CASES", (("gn_decoders", 32), ("mlp", 32), ("mlp_tuned", 32)))
+    rows = training.throughput(transitions=600, rounds=2)
+    assert [(row["preset"], row["batch"]) for row in rows] == [("gn_decoders", 32), ("mlp", 32), ("mlp_tuned", 32)]
+    for row in rows:
+        assert len(row["per_round"]) == 2 and all(value > 0 for value in row["per_round"])
+        assert abs(row["transitions_per_second"] - float(np.median(row["per_round"]))) <= 1  # each rounded
+    gn, mlp = rows[0], rows[1]
+    ratios = np.array(gn["per_round"]) / np.array(mlp["per_round"])
+    assert gn["vs_mlp_same_batch"] == pytest.approx(float(np.median(ratios)), abs=2e-3)
+    assert "vs_mlp_same_batch" not in mlp and "vs_mlp_same_batch" not in rows[2]
+    with pytest.raises(ValueError, match="rounds"):
+        training.throughput(rounds=0)

@@ -18,12 +18,14 @@ recorded. From the bag it reports:
 
 Writes ``<run-dir>/bench_loop.json`` and prints a table. Small defaults (a few minutes); the
 issue's target is ``--samples 100000``.
-Run: ``scripts/bench_loop [--samples 3000] [--random-steps 1000] [--set mpc.candidates:=1000]``.
+Run: ``scripts/bench_loop [--samples 3000] [--random-steps 1000] [--set mpc.candidates:=1000]``; plot the runs'
+return curves: ``scripts/bench_loop --plot OUT.png RUN/bench_loop.json[:LABEL] ...``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import statistics
 import sys
@@ -53,7 +55,17 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--set", action="append", default=[], metavar="NODE.NAME:=VALUE", help="any node parameter (repeatable)"
     )
     parser.add_argument("--run-dir", type=Path, help="where the run goes (default runs/bench_loop_<time>)")
+    parser.add_argument(
+        "--plot",
+        nargs="+",
+        metavar="ARG",
+        help="only plot: OUT.png then bench_loop.json files, each as PATH or PATH:LABEL (return curves, one figure)",
+    )
     args = parser.parse_args(argv)
+    if args.plot is not None:
+        if len(args.plot) < 2 or not args.plot[0].endswith(".png"):
+            parser.error("--plot needs OUT.png and at least one bench_loop.json")
+        return args
     if args.samples < 2 or not 0 <= args.random_steps < args.samples:
         parser.error("need --samples >= 2 and 0 <= --random-steps < --samples")
     if args.train_every < 1 or args.epochs < 0:
@@ -153,8 +165,44 @@ def table(metrics: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def plot_curves(out: Path, runs: list[str]) -> None:
+    """One PNG of the return curves of ``runs`` (``PATH[:LABEL]`` of bench_loop.json files), wall time in the legend."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(figsize=(6.4, 3.6), dpi=100)
+    random_steps = set()
+    for run in runs:
+        path, _, label = run.partition(":")
+        metrics = json.loads(Path(path).read_text())
+        curve = metrics["return_per_1000_steps"]
+        if not curve:
+            raise ValueError(f"{path} has no return curve")
+        label = label or Path(path).parent.name
+        steps = [point["steps"] / 1000 for point in curve]
+        axes.plot(steps, [point["return"] for point in curve], label=f"{label} ({metrics['wall_s'] / 60:.1f} min)")
+        random_steps.add(metrics["random_steps"])
+    for steps in random_steps:  # where planning starts
+        axes.axvline(steps / 1000, color="grey", linewidth=0.8, linestyle=":")
+    axes.set_xlabel("samples (control steps), thousands")
+    axes.set_ylabel(f"return per {CURVE_WINDOW} steps")
+    axes.set_title("online loop through the real stack (bench_loop)")
+    axes.grid(alpha=0.3)
+    axes.legend(fontsize=8)
+    figure.tight_layout()
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(out)
+    plt.close(figure)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    if args.plot is not None:
+        plot_curves(Path(args.plot[0]), args.plot[1:])
+        print(f"[bench_loop] {args.plot[0]}", file=sys.stderr)
+        return 0
     from gn_tools.analysis import read_bag
     from gn_tools.stack import run_stack
 

@@ -227,14 +227,19 @@ def run_one(
 
 
 THROUGHPUT_CASES = (
-    ("gn_best", 64), ("gn_fast", 64), ("mlp", 512), ("mlp_tuned", 128),
-    ("mlp", 64), ("gn_best", 512), ("gn_best", 128), ("mlp", 128),
+    ("gn_decoders", 64), ("gn_best", 64), ("gn_fast", 64), ("mlp", 512), ("mlp_tuned", 128),
+    ("mlp", 64), ("gn_decoders", 512), ("gn_best", 512), ("gn_decoders", 128), ("gn_best", 128), ("mlp", 128),
 )  # fmt: skip
-"""(preset, batch size) pairs of ``--throughput``: each preset at its own batch and at the others'."""
+"""(preset, batch size) pairs of ``--throughput``: each preset at its own batch and at the others' (gn_decoders:
+the default GN)."""
 
 
-def throughput(robot: str = "half_cheetah", transitions: int = 8000, threads: int = 1) -> list[dict]:
-    """Training transitions per second of gradient steps (2 epochs on ``transitions``) per preset and batch."""
+def throughput(robot: str = "half_cheetah", transitions: int = 8000, threads: int = 1, rounds: int = 3) -> list[dict]:
+    """Training transitions per second of gradient steps (2 epochs on ``transitions``) per preset and batch.
+
+    The cases run in ``rounds`` (each round every case once, in turn): a row has the median over rounds and, for
+    a GN, ``vs_mlp_same_batch``, the median over rounds of its throughput over the ``mlp`` preset's at the same
+    batch size in the same round (this machine's speed drifts by tens of percent within minutes)."""
     import torch
 
     from gn_model.presets import build_model, preset
@@ -242,22 +247,36 @@ def throughput(robot: str = "half_cheetah", transitions: int = 8000, threads: in
     from gn_robot.topology import robot_topology
     from gn_tools.collect import collect_transitions
 
+    if rounds < 1:
+        raise ValueError(f"rounds must be >= 1, got {rounds}")
     torch.set_num_threads(threads)
     data = collect_transitions(robot, transitions, 0, 200, "mixed")
+    measured: dict[tuple[str, int], list[float]] = {case: [] for case in THROUGHPUT_CASES}
+    for round_number in range(1, rounds + 1):
+        for name, batch in THROUGHPUT_CASES:
+            chosen = preset(name)
+            model = build_model(chosen.model.architecture, name, robot_topology(robot), "cpu", seed=0)
+            result = Trainer(model, dataclasses.replace(chosen.train, epochs=2, batch_size=batch)).fit(data)
+            measured[(name, batch)].append(result.transitions_per_second)
+            print(
+                f"[bench_training] round {round_number}/{rounds} {name} batch {batch}: "
+                f"{result.transitions_per_second:.0f} transitions/s",
+                flush=True,
+            )
     rows = []
     for name, batch in THROUGHPUT_CASES:
-        chosen = preset(name)
-        model = build_model(chosen.model.architecture, name, robot_topology(robot), "cpu", seed=0)
-        result = Trainer(model, dataclasses.replace(chosen.train, epochs=2, batch_size=batch)).fit(data)
-        rows.append(
-            {
-                "preset": name,
-                "batch": batch,
-                "default_batch": chosen.train.batch_size,
-                "transitions_per_second": round(result.transitions_per_second),
-            }
-        )
-        print(f"[bench_training] {rows[-1]}", flush=True)
+        values = measured[(name, batch)]
+        row = {
+            "preset": name,
+            "batch": batch,
+            "default_batch": preset(name).train.batch_size,
+            "transitions_per_second": round(float(np.median(values))),
+            "per_round": [round(value) for value in values],
+        }
+        mlp = measured.get(("mlp", batch))
+        if name.startswith("gn") and mlp:
+            row["vs_mlp_same_batch"] = round(float(np.median(np.array(values) / np.array(mlp))), 3)
+        rows.append(row)
     return rows
 
 
@@ -367,9 +386,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--throughput", type=Path, metavar="JSON", help="only measure training throughput per preset and batch size"
     )
+    parser.add_argument("--rounds", type=int, default=3, help="with --throughput: every case this many times, in turn")
     args = parser.parse_args(argv)
     if args.throughput:
-        write_json(args.throughput, throughput(args.robot, threads=args.threads))
+        write_json(args.throughput, throughput(args.robot, threads=args.threads, rounds=args.rounds))
         return 0
     if args.table:
         reports = [json.loads(path.read_text()) for path in args.table]

@@ -19,5 +19,6 @@ gn_model:
     seed: 0
     preset: ""                # "" = the architecture's default; paper | paper_long | gn_best | gn_fast | mlp | mlp_tuned | mlp_paper, or a candidate (presets.py)
     torch_threads: 1          # the simulator and the planner need the other cores
+    training_niceness: 0      # > 0: the training thread yields a contended core to the simulator and the planner
     flush_period: 0.5         # seconds between buffer writes (at most this much is lost on SIGKILL)
     refit_normaliser: true    # re-fit input/output scaling on the whole buffer at every retraining

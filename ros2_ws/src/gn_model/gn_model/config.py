@@ -266,6 +266,11 @@ class ModelNodeConfig:
     ``gn_mp3_decoders``, ``gn_fast_mp3``, ``gn_fast_decoders``, ``mlp_link``); '' : the architecture's default."""
     torch_threads: int = 1
     """Torch CPU threads of the training thread (the simulator and the planner need the other cores)."""
+    training_niceness: int = 0
+    """Nice value added to the training thread (Linux; 0: the node's own priority). The lockstep loop waits on the
+    simulator and the controller, never on training: a nicer training thread leaves a contended core to them
+    first and still gets every idle cycle. Off by default: a 100k-sample ``scripts/bench_loop`` with 10 was not
+    faster than without (34.2 against 33.1 min, one run each, on a machine whose speed drifts by 10 %)."""
     flush_period: float = 0.5
     """Seconds between writes of new transitions to data_dir (at most this much data is lost on SIGKILL)."""
     refit_normaliser: bool = True
@@ -279,6 +284,8 @@ class ModelNodeConfig:
             raise ValueError(f"unknown architecture {self.architecture!r}; valid: {', '.join(ARCHITECTURES)}")
         if self.torch_threads < 1 or not self.flush_period > 0:
             raise ValueError("torch_threads must be >= 1 and flush_period > 0")
+        if not 0 <= self.training_niceness <= 19:
+            raise ValueError(f"training_niceness must be in [0, 19], got {self.training_niceness}")
         if self.train_every < 1 or self.epochs_per_update < 1 or self.batch_size < 0:
             raise ValueError("train_every and epochs_per_update must be >= 1, batch_size >= 0")
         if self.first_training_when_idle < 0:
@@ -309,6 +316,7 @@ PARAMETER_RANGES: dict[str, tuple[float, float]] = {
     "learning_rate": (0.0, 10.0),
     "seed": (0, 2**31 - 1),
     "torch_threads": (1, 256),
+    "training_niceness": (0, 19),
     "flush_period": (0.01, 60.0),
 }
 """Numeric ranges of the node's parameters."""

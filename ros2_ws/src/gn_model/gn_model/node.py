@@ -251,6 +251,7 @@ class ModelNode(Node):
             progress=self._on_progress,
             fit_normaliser=True if refit else None,
             recent=min(recent, len(data)),
+            niceness=self.config.training_niceness,
         )
 
     def _on_progress(self, progress: TrainProgress) -> None:

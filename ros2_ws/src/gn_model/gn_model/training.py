@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import copy
 import math
+import os
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -406,12 +408,27 @@ def _schedule(config: TrainConfig, total_steps: int) -> Callable[[int], float]:
     return lambda step: floor + (1 - floor) * 0.5 * (1 + math.cos(math.pi * min(step, total_steps) / total_steps))
 
 
+def _lower_thread_priority(niceness: int) -> bool:
+    """Raise the calling thread's nice value by ``niceness`` (Linux: nice is per thread, set through its id);
+    False where the platform has no per-thread priority or refuses it (training then runs as before)."""
+    if not hasattr(os, "setpriority") or sys.platform != "linux":
+        return False
+    try:
+        thread = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, thread, min(19, os.getpriority(os.PRIO_PROCESS, thread) + niceness))
+    except OSError:
+        return False
+    return True
+
+
 class BackgroundTraining:
     """Train a deep copy of ``model`` on ``data`` in a daemon thread (the original stays usable).
 
     ``data`` should be a snapshot (e.g. :meth:`gn_model.buffer.TransitionBuffer.snapshot`): it is
     not copied again. Poll :meth:`done`, then read :attr:`model` (the trained copy),
     :attr:`result` or :attr:`error`. :meth:`cancel` stops after the current mini-batch.
+    ``niceness`` > 0: the training thread runs that much nicer (Linux), so that on a machine it shares with a
+    controller and a simulator their threads get a contended core first and training keeps the idle time.
     """
 
     def __init__(
@@ -422,7 +439,10 @@ class BackgroundTraining:
         progress: Callable[[TrainProgress], None] | None = None,
         fit_normaliser: bool | None = None,
         recent: int = 0,
+        niceness: int = 0,
     ) -> None:
+        if not 0 <= niceness <= 19:
+            raise ValueError(f"niceness must be in [0, 19], got {niceness}")
         self.model = copy.deepcopy(model)
         """The copy being trained (read it once :meth:`done`)."""
         self.result: TrainResult | None = None
@@ -432,11 +452,16 @@ class BackgroundTraining:
         self._stop = threading.Event()
         self._trainer = Trainer(self.model, config)
         self._args = (data, progress, fit_normaliser, recent)
+        self._niceness = niceness
+        self.niceness_applied: bool | None = None
+        """After the thread started: whether ``niceness`` was set on it (None: not asked, or not yet)."""
         self._thread = threading.Thread(target=self._run, name="gn_model-training", daemon=True)
         self._thread.start()
 
     def _run(self) -> None:
         data, progress, fit_normaliser, recent = self._args
+        if self._niceness:
+            self.niceness_applied = _lower_thread_priority(self._niceness)
         try:
             self.result = self._trainer.fit(
                 data, progress=progress, stop=self._stop, fit_normaliser=fit_normaliser, recent=recent

@@ -15,3 +15,4 @@ gn_mpc:
     state_reader: ""           # wait for this node's gn_sim/state subscription (scripts/launch: gn_model)
     wait_for_weights: false    # learned: no action before the first weights (evaluating a given model)
     publish_path: true         # gn_mpc/predicted_path: the chosen plan rolled out by the model
+    path_rate: 10.0            # ... at most this many per second of wall time (0: after every planned action)

@@ -54,8 +54,13 @@ class MPCConfig:
     (``gn_model`` ``init_weights``); ``random_steps`` still come first."""
 
     publish_path: bool = True
-    """Publish ``gn_mpc/predicted_path`` after every planned action: the chosen sequence rolled out once more by
-    the model it was planned on (after the action is sent; the GN of the demo: about 0.5 ms per horizon step)."""
+    """Publish ``gn_mpc/predicted_path`` after planned actions: the chosen sequence rolled out once more by the
+    model it was planned on (after the action is sent; the demo's GN: about 0.1 ms per horizon step)."""
+    path_rate: float = 10.0
+    """At most this many ``gn_mpc/predicted_path`` messages per second of wall time (the first planned action
+    always has one); 0: one after every planned action. In a lockstep run the next state arrives about 1 ms
+    after the action, so a path after every plan (1-3 ms with the model's rollout and the message) delayed
+    every answer: 10 Hz is smooth in RViz / Foxglove and costs a fifth of that at 50 plans/s."""
 
     def __post_init__(self) -> None:
 
@@ -79,6 +84,8 @@ class MPCConfig:
             raise ValueError(f"subscriber_timeout must be >= 0, got {self.subscriber_timeout}")
         if self.seed < 0:
             raise ValueError(f"seed must be >= 0, got {self.seed}")
+        if not self.path_rate >= 0:
+            raise ValueError(f"path_rate must be >= 0, got {self.path_rate}")
 
 
 NODE_CONFIG = MPCConfig
@@ -92,6 +99,7 @@ PARAMETER_RANGES: dict[str, tuple[float, float]] = {
     "torch_threads": (1, 256),
     "action_subscribers": (0, 1000),
     "subscriber_timeout": (0.0, 3600.0),
+    "path_rate": (0.0, 1000.0),
 }
 """Numeric ranges of the node's parameters."""
 PARAMETER_CHOICES: dict[str, tuple[str, ...]] = {"planner": PLANNER_NAMES, "model": MODELS}

@@ -1,7 +1,8 @@
 """``mpc_node``: plans one action per ``gn_sim/state`` on the latest model (thin wiring around gn_mpc).
 
-After each planned action it publishes ``gn_mpc/predicted_path``: the root body's poses along the chosen
-sequence as the model predicts them (:func:`gn_mpc.objective.predict_trajectory`, or the oracle's rollout).
+After a planned action it publishes ``gn_mpc/predicted_path`` (at most ``path_rate`` per second): the root
+body's poses along the chosen sequence as the model predicts them (:func:`gn_mpc.objective.predict_trajectory`,
+or the oracle's rollout).
 
 The subscription callbacks only store the newest state, swap in new weights, or update the
 oracle's faults; planning runs in its own thread on the newest state, so a weights message
@@ -101,6 +102,7 @@ class MPCNode(Node):
         self.reward: TaskReward | None = None
         self.used_version = 0
         self.waiting_for_weights = False
+        self.last_path_time = -math.inf  # time.monotonic() of the last predicted path
 
         self.action_pub = self.create_publisher(Action, "gn_sim/action", ACTION_QOS)
         self.action_gate = SubscriberGate(
@@ -328,10 +330,20 @@ class MPCNode(Node):
         self.answered_key, self.answered_action = key, [float(a) for a in action]
         self.states_answered += 1
         self.publish(key, self.answered_action)
-        if not use_random and self.config.publish_path:  # after the action: the simulator steps meanwhile
+        if not use_random and self._path_due():  # after the action: the simulator steps meanwhile
             model_time = sim_time if fault_time is not None else None
             model = learned if self.config.model == "learned" else None
             self.publish_path(msg, state, result.actions, model, oracle, model_time, control_dt)
+
+    def _path_due(self) -> bool:
+        """Whether this planned action gets a predicted path (``publish_path``, at most ``path_rate`` per second)."""
+        if not self.config.publish_path:
+            return False
+        now = time.monotonic()
+        if self.config.path_rate > 0 and now - self.last_path_time < 1.0 / self.config.path_rate:
+            return False
+        self.last_path_time = now
+        return True
 
     def publish_path(
         self,

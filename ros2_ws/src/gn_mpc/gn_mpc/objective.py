@@ -79,21 +79,46 @@ def build_objective(
             returns = torch.empty(batch, dtype=config.dtype, device=start.device)
             for first in range(0, batch, config.chunk_size):
                 last = min(first + config.chunk_size, batch)
-                current = start.expand(last - first, -1).contiguous()  # a model may work in place on its input
-                total = torch.zeros(last - first, dtype=config.dtype, device=start.device)
-                alive = torch.ones(last - first, dtype=torch.bool, device=start.device)
-                for t in range(horizon):
-                    action = steps[t, first:last]
-                    following = model.predict_next(current, action)
-                    step = reward(current, action, following)
-                    total = total + torch.where(alive, step.reward, torch.zeros_like(step.reward))
-                    alive = alive & ~step.terminated
-                    current = following
-                returns[first:last] = total
+                returns[first:last] = _chunk_return(model, reward, start, steps[:, first:last], config.dtype)
             returns = torch.where(torch.isfinite(returns), returns, torch.full_like(returns, config.invalid_return))
             return returns.to(actions.device)
 
     return objective
+
+
+REWARD_BLOCK_ROWS = 1 << 16
+"""The reward is evaluated on up to this many (step, candidate) rows at once: a few calls per plan instead of
+one per horizon step (each a dozen small torch operations), memory bounded for long horizons."""
+
+
+def _chunk_return(
+    model: DynamicsModel, reward: RewardFunction, start: torch.Tensor, steps: torch.Tensor, dtype: torch.dtype
+) -> torch.Tensor:
+    """Returns ``[n]`` of ``steps [H, n, A]`` from ``start [S]``: the rollout first, then its rewards in blocks of
+    steps (the reward is elementwise over its rows, so ``[k * n]`` rows give the same values as k calls)."""
+    horizon, count, action_dim = steps.shape
+    block = max(1, REWARD_BLOCK_ROWS // max(count, 1))
+    total = torch.zeros(count, dtype=dtype, device=start.device)
+    alive = torch.ones(count, dtype=torch.bool, device=start.device)
+    current = start.expand(count, -1).contiguous()  # a model may work in place on its input
+    for first in range(0, horizon, block):
+        last = min(first + block, horizon)
+        states = [current]
+        for t in range(first, last):
+            states.append(model.predict_next(states[-1], steps[t]))
+        current = states[-1]
+        before = torch.stack(states[:-1]).reshape((last - first) * count, -1)
+        after = torch.stack(states[1:]).reshape((last - first) * count, -1)
+        step = reward(before, steps[first:last].reshape(-1, action_dim), after)
+        rewards = step.reward.reshape(last - first, count)
+        terminated = step.terminated.reshape(last - first, count)
+        # a step counts while no earlier step of its candidate terminated (the terminal step itself counts)
+        ended_before = torch.cat([~alive.unsqueeze(0), terminated[:-1]]).cumsum(0) > 0
+        counted = torch.where(ended_before, torch.zeros_like(rewards), rewards)
+        alive = ~(ended_before[-1] | terminated[-1])
+        for k in range(last - first):  # summed in step order, as a per-step loop adds them
+            total = total + counted[k]
+    return total
 
 
 def predict_trajectory(
