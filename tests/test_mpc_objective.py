@@ -104,36 +104,24 @@ def test_inference_mode_and_no_grad_leak() -> None:
     assert not returns.requires_grad and returns.shape == (5,)
 
 
-def _looped_returns(model, reward, start: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-    """The reference: one model step and one reward call per horizon step, summed in step order."""
-    current = start.expand(actions.shape[0], -1).contiguous()
-    total = torch.zeros(actions.shape[0])
-    alive = torch.ones(actions.shape[0], dtype=torch.bool)
-    for t in range(actions.shape[1]):
-        following = model.predict_next(current, actions[:, t])
-        step = reward(current, actions[:, t], following)
-        total = total + torch.where(alive, step.reward, torch.zeros_like(step.reward))
-        alive = alive & ~step.terminated
-        current = following
-    return total
-
-
 @pytest.mark.parametrize("block_rows", [1, 7, 40, 1 << 16])
 def test_blocked_rewards_equal_a_per_step_loop_bit_for_bit(monkeypatch: pytest.MonkeyPatch, block_rows: int) -> None:
     """Rewards over blocks of steps (one step per block up to the whole horizon) and chunks of candidates give
-    exactly the per-step loop's returns, terminations included (x passes 1 in some candidates, at various steps)."""
+    exactly the per-step loop's returns, terminations included (x passes 1 in some candidates, at various steps).
+    The per-step loop is the planning benchmark's reference, ``naive_objective``."""
     import gn_mpc.objective as objective_module
+    from gn_tools.bench.planning.timing import naive_objective
 
     monkeypatch.setattr(objective_module, "REWARD_BLOCK_ROWS", block_rows)
     model = PointMass(dt=0.5)
     actions = torch.rand(23, 9, 1, generator=torch.Generator().manual_seed(3)) * 2 - 0.6
     start = torch.tensor([0.2, 0.1])
-    expected = _looped_returns(model, distance_reward, start, actions)
+    expected = naive_objective(model, distance_reward, start)(actions)
     def never_terminal(state: torch.Tensor, action: torch.Tensor, next_state: torch.Tensor) -> StepReward:
         step = distance_reward(state, action, next_state)
         return StepReward(reward=step.reward, terminated=torch.zeros_like(step.terminated))
 
-    cut = expected != _looped_returns(model, never_terminal, start, actions)
+    cut = expected != naive_objective(model, never_terminal, start)(actions)
     assert 0 < int(cut.sum()) < len(cut)  # some candidates terminate within the horizon, some do not
     for chunk in (23, 5):
         returns = build_objective(model, distance_reward, start, ObjectiveConfig(chunk_size=chunk))(actions)
