@@ -245,6 +245,7 @@ def throughput(robot: str = "half_cheetah", transitions: int = 8000, threads: in
     from gn_model.presets import build_model, preset
     from gn_model.training import Trainer
     from gn_robot.topology import robot_topology
+    from gn_tools.bench.planning.timing import paired_ratio
     from gn_tools.collect import collect_transitions
 
     if rounds < 1:
@@ -275,7 +276,7 @@ def throughput(robot: str = "half_cheetah", transitions: int = 8000, threads: in
         }
         mlp = measured.get(("mlp", batch))
         if name.startswith("gn") and mlp:
-            row["vs_mlp_same_batch"] = round(float(np.median(np.array(values) / np.array(mlp))), 3)
+            row["vs_mlp_same_batch"] = round(paired_ratio(values, mlp), 3)
         rows.append(row)
     return rows
 
